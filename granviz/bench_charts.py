@@ -223,6 +223,7 @@ def _cost_rounds(cands, state, rounds, target_s, yard):
         st["step_count"] = 0
         st["vt_step"] = -1
         s = Simulation.from_state(p, st)
+        s.profile = True  # the parts are timed (the Python-driven path)
         k = p.hydro_every if p.hydro_every < 10 ** 5 else 1
         s.step(max(k, 10))  # compiled kernels, tables, first updates
         t0 = time.perf_counter()
@@ -357,6 +358,7 @@ def _window(params, state, settle, measure, ref_model, n_vt):
     st["step_count"] = 0
     st["vt_step"] = -1  # recompute terminal velocities at the first step
     s = Simulation.from_state(params, st)
+    s.profile = True  # the parts are timed (the Python-driven path)
     dt = params.dt
     every = max(1, int(round(DT_SAMPLE / dt)))
     n_settle = int(round(settle / dt))
@@ -955,6 +957,7 @@ def chart_scaling(quick=False, repeats=5):
             t0 = time.perf_counter()
             s = Simulation(p)
             setup = time.perf_counter() - t0
+            s.profile = True  # the parts are timed (the Python-driven path)
             s.step(3)
             t0 = time.perf_counter()
             s.step(2)

@@ -33,21 +33,30 @@ def step_breakdown(hydro, n=30, steps=400, repeats=5, seed=0, st=10.0, warm=200)
     """Microseconds per step at one hydro level, split into its parts.
 
     Returns a dict with "total" (median over ``repeats`` blocks of ``steps``
-    steps) and "mobility", "lubrication", "solve", "collisions" (from the
-    simulation's accumulated timers over the same blocks, per step).
+    steps of the compiled path, :meth:`sim.Simulation.step`), "profiled"
+    (the same blocks stepped part by part from Python, ``profile = True``)
+    and "mobility", "lubrication", "solve", "collisions" (the profiled
+    path's timers, per step). The two kinds of block alternate.
     """
     sim_ = Simulation(SimParams(hydro=hydro, n=n, st=st, seed=seed))
     sim_.step(warm)  # compile, and leave the initial transient
-    totals = []
+    sim_.profile = True
+    sim_.step(10)
+    totals, profiled = [], []
     parts = {k: [] for k in ("mobility", "lubrication", "solve", "collisions")}
     for _ in range(repeats):
-        before = dict(sim_.timings)
+        sim_.profile = False
         t0 = time.perf_counter()
         sim_.step(steps)
         totals.append((time.perf_counter() - t0) / steps)
+        sim_.profile = True
+        before = dict(sim_.timings)
+        t0 = time.perf_counter()
+        sim_.step(steps)
+        profiled.append((time.perf_counter() - t0) / steps)
         for k in parts:
             parts[k].append((sim_.timings[k] - before[k]) / steps)
-    out = {"total": 1e6 * float(np.median(totals))}
+    out = {"total": 1e6 * float(np.median(totals)), "profiled": 1e6 * float(np.median(profiled))}
     for k, v in parts.items():
         out[k] = 1e6 * float(np.median(v))
     return out

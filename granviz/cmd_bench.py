@@ -65,10 +65,13 @@ def _core(args):
         print(json.dumps(res, indent=2))
         return 0
     print("granviz bench core: N = 30 in 6 x 2 x 80, medians of", reps, "repeats")
-    print(f"{'hydro':6s} {'total us':>9s} {'mobility':>9s} {'lubric.':>9s} {'solve':>9s} {'collis.':>9s}")
+    print("us per step: 'total' is the compiled path (one call for all steps, no GIL);")
+    print("'profiled' steps part by part from Python with the parts timed (same numbers)")
+    print(f"{'hydro':6s} {'total us':>9s} {'profiled':>9s} {'mobility':>9s} {'lubric.':>9s} "
+          f"{'solve':>9s} {'collis.':>9s}")
     for hydro, r in res["per_step_us"].items():
-        print(f"{hydro:6s} {r['total']:9.1f} {r['mobility']:9.1f} {r['lubrication']:9.1f} "
-              f"{r['solve']:9.1f} {r['collisions']:9.1f}")
+        print(f"{hydro:6s} {r['total']:9.1f} {r['profiled']:9.1f} {r['mobility']:9.1f} "
+              f"{r['lubrication']:9.1f} {r['solve']:9.1f} {r['collisions']:9.1f}")
     for hydro, r in res["plain"].items():
         print(f"plain numpy way, {hydro}: {r['plain_us']:.0f} us per terminal-velocity solve, "
               f"fast path {r['fast_us']:.1f} us: ratio {r['ratio']:.0f}x "

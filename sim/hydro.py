@@ -23,10 +23,9 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from scipy.linalg import lapack
 
 from . import ewald
-from .linalg import HydroError, check_info
+from .linalg import HydroError, check_info, potrf_potri, potrf_potrs
 from .placement import find_overlap
 from .mobility import (inplane_from_full, inplane_mobility, mobility_table,
                        rpy_settling_velocity)
@@ -205,32 +204,23 @@ class HydroModel:
         m = self.mobility(xz_all)
         t1 = time.perf_counter()
         tm["mobility"] += t1 - t0
-        # m is symmetric, so its transpose (Fortran-contiguous) is the same
-        # matrix and LAPACK works in place on m's buffer: the Fortran lower
-        # triangle of m.T is the C upper triangle of m.
-        c, info = lapack.dpotrf(m.T, lower=1, clean=0, overwrite_a=1)
-        check_info(info, "the mobility matrix")
-        c, info = lapack.dpotri(c, lower=1, overwrite_c=1)
-        check_info(info, "the mobility matrix")
+        # m is symmetric, so LAPACK sees its buffer as the same matrix and
+        # works on the C upper triangle, in place and without the GIL
+        check_info(potrf_potri(m, 2 * n_all), "the mobility matrix")
         # the C upper triangle of m now holds M^-1
         t2 = time.perf_counter()
         tm["solve"] += t2 - t1
         if self.hydro == "sd":
             lx, ly, lz = self.box
             self.n_lub_pairs = self._add_lubrication(m, xz_all, ly, lx, lz, self.r_lub,
-                                               self.gap_min)
+                                                     self.gap_min)
         t3 = time.perf_counter()
         tm["lubrication"] += t3 - t2
-        if n_all != nm:
-            r = np.ascontiguousarray(m[:2 * nm, :2 * nm])
-        else:
-            r = m
-        f = np.zeros(2 * nm)
-        f[1::2] = -1.0
-        c, info = lapack.dpotrf(r.T, lower=1, clean=0, overwrite_a=1)
-        check_info(info, "the resistance matrix")
-        v, info = lapack.dpotrs(c, f, lower=1)
-        check_info(info, "the resistance matrix")
+        # the mobile block is the leading (2 nm, 2 nm) block of m: LAPACK
+        # addresses it in place through the leading dimension
+        v = np.zeros(2 * nm)
+        v[1::2] = -1.0
+        check_info(potrf_potrs(m, 2 * nm, v), "the resistance matrix")
         tm["solve"] += time.perf_counter() - t3
         return v.reshape(nm, 2)
 

@@ -25,8 +25,10 @@ import numpy as np
 
 from .collisions import advance, min_gap
 from .hydro import HydroModel
+from .linalg import HydroError, check_info
 from .params import SimParams
 from .placement import find_overlap, random_placement, wall_positions
+from .stepper import ERR_MOBILITY, HYDRO_NONE, HYDRO_RPY, HYDRO_SD, run_sampled, run_steps
 
 STATE_VERSION = 1
 
@@ -60,9 +62,12 @@ class Simulation:
         the contact search says it may find something, see
         :func:`sim.collisions.advance`). Tests turn it on to show that it
         never has anything to repair.
+    profile : bool
+        Step part by part from Python and accumulate :attr:`timings`
+        (default False: the compiled path, see :meth:`step`).
     timings : dict
-        Accumulated wall seconds: "mobility", "lubrication", "solve",
-        "collisions".
+        Accumulated wall seconds while ``profile`` is set: "mobility",
+        "lubrication", "solve", "collisions".
     """
 
     def __init__(self, params, positions=None):
@@ -100,6 +105,24 @@ class Simulation:
                                  gap_min=params.gap_min)
         self.timings = self._hydro.timings
         self.timings["collisions"] = 0.0
+        self.profile = False
+        h = self._hydro
+        self._kernel_args = None
+        if h.table is not None or h.hydro == "none":
+            # the compiled path (sim.stepper) needs the fast-path table
+            if h.table is not None:
+                t = h.table
+                table_args = (t.table, t.hx, t.hz, t.box[0], t.box[2], t.self_xx, t.self_zz)
+            else:
+                table_args = (np.zeros((1, 1, 3)), 1.0, 1.0, self._box[0], self._box[2],
+                              0.0, 0.0)
+            code = {"none": HYDRO_NONE, "rpy": HYDRO_RPY, "sd": HYDRO_SD}[h.hydro]
+            tab, hx, hz, tlx, tlz, sxx, szz = table_args
+            self._kernel_args = (code, tab, hx, hz, tlx, float(self._box[1]), tlz, sxx, szz,
+                                 float(h.r_lub), float(h.gap_min))
+        n_all = params.n + len(self._wall)
+        self._work = (np.zeros((n_all, 2)), np.zeros((2 * n_all, 2 * n_all)),
+                      np.zeros(2 * params.n), np.zeros((params.n, 2)))
 
     def _check_positions(self, positions):
         p = np.asarray(positions, dtype=float)
@@ -194,19 +217,141 @@ class Simulation:
 
     # -- stepping -------------------------------------------------------------
     def step(self, n=1):
-        """Advance ``n`` steps of dt (loop order in the module docstring)."""
+        """Advance ``n`` steps of dt (loop order in the module docstring).
+
+        The steps run in one compiled call (:func:`sim.stepper.run_steps`)
+        that holds no GIL; with ``profile`` set, or with the direct Ewald
+        far field, they run part by part from Python and :attr:`timings`
+        accumulates. Both paths give bitwise the same run.
+
+        Raises
+        ------
+        sim.linalg.HydroError
+            A mobility or resistance matrix is not positive definite; the
+            state is that of the steps done before it.
+        """
+        n = int(n)
+        if n <= 0:
+            return self
+        if self.profile or self._kernel_args is None:
+            return self._step_profiled(n)
+        p = self.params
+        out = self._kernel_out(7)
+        try:
+            run_steps(n, self._xz, self._v, self._vt, self._xz_vt, self._wall, *self._work,
+                      *self._kernel_args, self._st, p.dt, 50 * p.n + 1000,
+                      self.check_overlaps, self.step_count, p.hydro_every, p.hydro_move,
+                      out)
+        finally:
+            self._account(out)
+        self._raise_kernel_error(out)
+        return self
+
+    def _kernel_out(self, size):
+        """A fresh totals array for a compiled call (see sim.stepper.run_steps)."""
+        out = np.zeros(size)
+        out[1] = self._vt_step
+        return out
+
+    def _account(self, out):
+        """Counters from a compiled call's running totals."""
+        self.step_count += int(out[0])
+        self._vt_step = int(out[1])
+        self.n_collisions += int(out[2])
+        self.n_repairs += int(out[3])
+        if out[4] > self.max_overlap:
+            self.max_overlap = float(out[4])
+
+    @staticmethod
+    def _raise_kernel_error(out):
+        if out[5] != 0.0:
+            code, info = int(out[5]) % 10, int(out[5]) // 10
+            check_info(info, "the mobility matrix" if code == ERR_MOBILITY
+                       else "the resistance matrix")
+
+    def step_sampled(self, n_samples, every):
+        """Advance ``n_samples`` chunks of ``every`` steps, sampling after each.
+
+        The same steps as ``step(every)`` called ``n_samples`` times (bitwise),
+        in one compiled call: a recorder of observables needs no Python work
+        per sample.
+
+        Parameters
+        ----------
+        n_samples, every : int
+            Number of samples and steps per sample (both >= 1).
+
+        Returns
+        -------
+        dict
+            "step" (k,) int64: step count at each sample; "positions",
+            "velocities" (k, N, 3) float: as :attr:`positions` (a) and
+            :attr:`velocities` (U0) at each sample; "n_collisions" (k,)
+            int64: the running contact count. k = ``n_samples``.
+
+        Raises
+        ------
+        sim.linalg.HydroError
+            As :meth:`step`; the samples taken before the failure are in
+            the exception's ``samples`` attribute (same dict, k smaller).
+        """
+        n_samples, every = int(n_samples), int(every)
+        if n_samples < 1 or every < 1:
+            raise ValueError(f"n_samples and every must be >= 1, got {n_samples}, {every}")
+        n = self.params.n
+        xz = np.empty((n_samples, n, 2))
+        v = np.empty((n_samples, n, 2))
+        ev = np.zeros(n_samples, dtype=np.int64)
+        step0, ncoll0 = self.step_count, self.n_collisions
+        k = 0
+        try:
+            if self.profile or self._kernel_args is None:
+                for k in range(n_samples):
+                    self.step(every)
+                    xz[k] = self._xz
+                    v[k] = self._v
+                    ev[k] = self.n_collisions - ncoll0
+                k = n_samples
+            else:
+                p = self.params
+                out = self._kernel_out(7)
+                try:
+                    run_sampled(n_samples, every, self._xz, self._v, self._vt, self._xz_vt,
+                                self._wall, *self._work, *self._kernel_args, self._st, p.dt,
+                                50 * p.n + 1000, self.check_overlaps, self.step_count,
+                                p.hydro_every, p.hydro_move, xz, v, ev, out)
+                finally:
+                    self._account(out)
+                    k = int(out[6])
+                self._raise_kernel_error(out)
+        except HydroError as exc:
+            exc.samples = self._samples_dict(k, every, step0, ncoll0, xz, v, ev)
+            raise
+        return self._samples_dict(k, every, step0, ncoll0, xz, v, ev)
+
+    @staticmethod
+    def _samples_dict(k, every, step0, ncoll0, xz, v, ev):
+        pos = np.zeros((k, xz.shape[1], 3))
+        vel = np.zeros((k, xz.shape[1], 3))
+        pos[:, :, 0], pos[:, :, 2] = xz[:k, :, 0], xz[:k, :, 1]
+        vel[:, :, 0], vel[:, :, 2] = v[:k, :, 0], v[:k, :, 1]
+        return {"step": step0 + every * np.arange(1, k + 1, dtype=np.int64),
+                "positions": pos, "velocities": vel, "n_collisions": ncoll0 + ev[:k]}
+
+    def _step_profiled(self, n):
+        """:meth:`step` part by part from Python, with timings."""
         p = self.params
         lx, lz = self._box[0], self._box[2]
         max_events = 50 * p.n + 1000
         tm = self.timings
         ballistic = math.isinf(self._st)
-        for _ in range(int(n)):
+        for _ in range(n):
             if not ballistic and (self._vt_step < 0
                                   or self.step_count - self._vt_step >= p.hydro_every
                                   or (p.hydro_move > 0.0 and self._moved_since_vt() > p.hydro_move)):
-                self._vt = self._terminal()
+                self._vt[:] = self._terminal()
                 self._vt_step = self.step_count
-                self._xz_vt = self._xz.copy()
+                self._xz_vt[:] = self._xz
             t0 = time.perf_counter()
             ev, rep, depth = advance(self._xz, self._v, self._vt, self._wall, lx, lz,
                                      self._st, p.dt, max_events, self.check_overlaps)
