@@ -5,21 +5,29 @@ thread (so a slow start never blocks the web server), steps it, samples it
 and publishes into a :class:`app.buffer.SnapshotBuffer`. It never touches
 Bokeh or Panel objects.
 
-Loop order, per sample (the same grid as :func:`granviz.runner.run_to_file`,
-so a saved run continues with ``granviz run --resume``)::
+Loop order, per chunk of samples (the same grid as
+:func:`granviz.runner.run_to_file`, so a saved run continues with
+``granviz run --resume``)::
 
     apply queued commands (St', pause, restart, speed limit, save request)
-    sim.step(sample_every)            # sample_every = dt_sample / dt
-    i += 1                            # sample i is at step i * sample_every
-    keep z (N,), V-bar = -<v_z>, collision count;
-    every position_every samples also positions and velocities
+    res = sim.step_sampled(k, sample_every)   # k samples, one compiled call
+    samples i+1 .. i+k: z (k, N), V-bar = -<v_z>, collision counts;
+    positions and velocities of those with index % position_every == 0
+    i += k                                    # sample i is at step i * sample_every
+    k = about CHUNK_SECONDS of stepping (1 .. MAX_CHUNK samples)
     every publish_interval seconds of wall time (or after a command):
         slab densities and kymograph rows of the batch (vectorised),
         append to the buffer, publish a new Snapshot
 
+The chunk is one call that holds the GIL only on the way in and out
+(:mod:`sim.stepper`): the session's server, render and analysis threads
+run Python beside it, and no Python runs per sample (measured with
+``python -m app.measure``: the simulation in the dashboard went from
+0.59-0.63 to 0.81-0.83 of a bare step loop's speed).
+
 Sample 0 is the initial configuration, as in run files.
 
-Live changes: St' is set on the running simulation between two samples
+Live changes: St' is set on the running simulation between two chunks
 (``sim.st = value``). Every other parameter (N, hydro, wall, seed, box)
 restarts the run from a new random configuration: the dashboard does not
 add or remove spheres live.
@@ -47,6 +55,10 @@ POSITION_EVERY = 1.5
 #: kymograph bins of 1 a.
 N_SLABS = 20
 N_BINS = 80
+#: Wall seconds of one compiled stepping call (commands wait at most this
+#: long), and the most samples in one call.
+CHUNK_SECONDS = 0.01
+MAX_CHUNK = 64
 SLAB_RULE = "count"
 KYMO_RULE = "volume"
 
@@ -232,6 +244,7 @@ class SimWorker:
         self._plan = plan
         self._lz = float(params.box[2])
         self._i = 0
+        self._chunk = 1
         self._segment_start = 0
         self._st_now = sim.st
         self._take_sample()
@@ -240,27 +253,38 @@ class SimWorker:
         self._limit_t0 = (_time.perf_counter(), sim.time)
 
     def _take_sample(self):
+        """Sample the current state (sample ``self._i``): the run's first sample."""
         sim = self._sim
-        pos = sim.positions
-        vel = sim.velocities
-        self._pending.append((self._i, sim.step_count, self._i * self._plan.dt_sample,
-                              pos[:, 2].copy(), -float(vel[:, 2].sum()) / len(vel),
-                              int(sim.n_collisions)))
-        if self._i % self._plan.position_every == 0:
-            self._pending_frames.append((self._i, sim.step_count,
-                                         self._i * self._plan.dt_sample, pos, vel))
+        self._add_samples({"step": np.array([sim.step_count]),
+                           "positions": sim.positions[None], "velocities": sim.velocities[None],
+                           "n_collisions": np.array([sim.n_collisions])}, first=self._i)
+
+    def _add_samples(self, res, first):
+        """Queue samples ``first, first + 1, ...`` from a ``step_sampled`` result."""
+        k = len(res["step"])
+        if k == 0:
+            return
+        idx = np.arange(first, first + k)
+        vz = res["velocities"][:, :, 2]
+        self._pending.append((idx, res["step"], idx * self._plan.dt_sample,
+                              res["positions"][:, :, 2], -vz.sum(axis=1) / vz.shape[1],
+                              res["n_collisions"]))
+        pe = self._plan.position_every
+        for j in np.flatnonzero(idx % pe == 0):
+            self._pending_frames.append((int(idx[j]), int(res["step"][j]), float(idx[j])
+                                         * self._plan.dt_sample, res["positions"][j],
+                                         res["velocities"][j]))
 
     def _rows(self):
         from granviz.density import kymograph, slab_density
 
         samples = frames = None
         if self._pending:
-            idx, step, t, z, vb, nc = zip(*self._pending)
-            z = np.stack(z)
-            samples = {"index": np.array(idx), "step": np.array(step), "time": np.array(t),
+            idx, step, t, z, vb, nc = (np.concatenate(c) for c in zip(*self._pending))
+            samples = {"index": idx, "step": step, "time": t,
                        "slab": slab_density(z, self._lz, N_SLABS, SLAB_RULE),
                        "kymo": kymograph(z, self._lz, N_BINS, KYMO_RULE),
-                       "v_bar": np.array(vb), "n_collisions": np.array(nc)}
+                       "v_bar": vb, "n_collisions": nc}
             self._pending = []
         if self._pending_frames:
             idx, step, t, p, v = zip(*self._pending_frames)
@@ -314,11 +338,14 @@ class SimWorker:
         if cmd == "st":
             if self._sim is not None and arg != self._sim.st:
                 try:
-                    self._sim.st = arg
+                    self._sim.params.replace(st=arg)  # validates
                 except ValueError as exc:
                     self._message = str(exc)
                     return True
                 self._publish()  # rows so far belong to the old St'
+                # St' and the segment start change together: no snapshot
+                # shows the new St' with the old segment
+                self._sim.st = arg
                 self._segment_start = self._i
                 self._message = ""
             return True
@@ -387,16 +414,26 @@ class SimWorker:
             self._drain()
             if self._sim is None or self._paused:
                 continue
+            # a chunk of samples in one compiled call (no Python per sample),
+            # about CHUNK_SECONDS long
+            k = self._chunk
+            t0 = _time.perf_counter()
             try:
-                self._sim.step(self._plan.sample_every)
+                res = self._sim.step_sampled(k, self._plan.sample_every)
             except Exception as exc:  # a failing step must not kill the session
+                part = getattr(exc, "samples", None)
+                if part is not None:
+                    self._add_samples(part, first=self._i + 1)
+                    self._i += len(part["step"])
                 self._status, self._message = "error", f"simulation failed: {exc!r}"
                 self._sim = None
                 self._publish(force_snapshot=True)
                 continue
-            self._i += 1
-            self._take_sample()
             now = _time.perf_counter()
+            self._add_samples(res, first=self._i + 1)
+            self._i += k
+            per = (now - t0) / k
+            self._chunk = int(min(MAX_CHUNK, max(1, CHUNK_SECONDS / max(per, 1e-9))))
             if now - self._last_publish >= self._publish_interval:
                 self._publish(force_snapshot=True)
             if self._speed_limit is not None:

@@ -121,3 +121,47 @@ def test_saved_run_is_the_standalone_run_and_resumes(tmp_path):
     res = run_to_file(None, t_saved + 3.0, tmp_path / "live.h5", resume=True, progress=False)
     assert res.resumed_from == pytest.approx(t_saved)
     assert res.n_samples == n_samples + 10
+
+
+def test_worker_records_every_sample_of_its_chunks():
+    """The worker steps in chunks of samples (one compiled call each); its
+    history is still one row per sample, in order, and equals a plain loop
+    of ``step(sample_every)`` (positions of the stored frames, v-bar, the
+    collision count)."""
+    from app.buffer import SnapshotBuffer
+    from app.worker import POSITION_EVERY, SimWorker
+    from sim import Simulation
+
+    params = SimParams(st=10.0, n=12, hydro="rpy", seed=8)
+    buf = SnapshotBuffer()
+    w = SimWorker(buf, params).start()
+    try:
+        wait_for(lambda: (lambda x: x is not None and x.time >= 60.0)(buf.latest()),
+                 what="t >= 60")
+        w.pause()
+        wait_for(lambda: buf.latest().status == "paused", what="pause")
+        chunk = w._chunk
+    finally:
+        w.stop()
+    s = buf.samples()
+    fr = buf.frames()
+    n = len(s["index"])
+    assert chunk > 1  # the chunks really held several samples
+    assert np.array_equal(s["index"], np.arange(n))
+    assert np.array_equal(s["step"], 3 * np.arange(n))  # dt 0.1, a sample every 0.3
+    assert np.allclose(s["time"], 0.3 * np.arange(n))
+    pe = round(POSITION_EVERY / 0.3)
+    assert np.array_equal(fr["index"], np.arange(0, n, pe))
+    ref = Simulation(params)
+    vb, nc, pos = [], [], []
+    for i in range(n):
+        if i:
+            ref.step(3)
+        vb.append(-ref.velocities[:, 2].sum() / params.n)
+        nc.append(ref.n_collisions)
+        if i % pe == 0:
+            pos.append(ref.positions)
+    assert np.array_equal(fr["positions"], np.array(pos))
+    assert np.allclose(s["v_bar"], vb, rtol=0, atol=1e-15)
+    assert np.array_equal(s["n_collisions"], nc)
+    assert nc[-1] > 0
