@@ -14,6 +14,7 @@ One module per job:
   thread);
 - :mod:`app.buffer` -- the lock-protected hand-over between those threads
   and the tab;
+- :mod:`app.threads` -- the render and analysis threads' lower priority;
 - :mod:`app.browser`, :mod:`app.measure` -- headless Chromium helpers, and
   the measurement of update rate, simulation speed and slider latency.
 

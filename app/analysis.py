@@ -23,6 +23,8 @@ import math
 
 import numpy as np
 
+from .threads import lower_this_thread
+
 __all__ = ["live_analysis", "MIN_SAMPLES", "VC_ROWS"]
 
 #: Fewest samples for a spectrum (77 a/U0 at 0.3 a/U0 per sample).
@@ -173,6 +175,7 @@ class AnalysisWorker:
 
     def _main(self):
         import time as _time
+        lower_this_thread()  # the simulation thread first (app.threads)
 
         last_key = None
         next_live = 0.0

@@ -44,7 +44,7 @@ import time as _time
 import numpy as np
 
 import panel as pn
-from bokeh.models import Div
+from panel.models import HTML as _HTMLModel
 
 import sim
 from sim import SimParams
@@ -385,12 +385,18 @@ class Dashboard:
         self.p_spectrum = pn.pane.Bokeh(self.spectrum_plot.figure, sizing_mode="fixed")
         w, h = PARTICLE_SIZE
         self._blank_png = encode_png(np.full((h, w, 3), 255, np.uint8))
-        # Plain Bokeh Divs: setting .text costs ~0.1 ms, a Panel HTML/PNG
-        # pane update ~5 ms of parameter machinery on every refresh
-        self._div_particles = Div(text=self._particles_html(self._blank_png), width=w,
-                                  height=h + 24, css_classes=["gv-particles"])
-        self._div_readouts = Div(text=self._readouts_html(None), sizing_mode="stretch_width",
-                                 height=30, css_classes=["gv-readouts"])
+        # The two panels that change on every refresh are bare HTML models
+        # (Panel's, set directly): setting .text costs ~0.1 ms on the server,
+        # where a Panel HTML/PNG pane costs ~5 ms of parameter machinery. In
+        # the browser their view only replaces its innerHTML, where a Bokeh
+        # Div re-renders and lays out the whole document, plots included, on
+        # every change (measured with the Chrome profiler: ~1.1 s of every
+        # 10 s of the page's main thread went to that layout and repaint).
+        self._div_particles = _html_model(self._particles_html(self._blank_png), width=w,
+                                          height=h + 24, css_classes=["gv-particles"])
+        self._div_readouts = _html_model(self._readouts_html(None),
+                                         sizing_mode="stretch_width", height=30,
+                                         css_classes=["gv-readouts"])
         self.p_particles = pn.pane.Bokeh(self._div_particles, sizing_mode="fixed",
                                          margin=(0, 5))
         self.p_readouts = pn.pane.Bokeh(self._div_readouts, sizing_mode="stretch_width",
@@ -792,7 +798,7 @@ class Dashboard:
 
     def _set_readouts(self, html):
         if html != self._readout_html:
-            self._div_readouts.text = html
+            self._div_readouts.text = _html_text(html)
             self._readout_html = html
 
     # ------------------------------------------------------------------ update
@@ -888,7 +894,7 @@ class Dashboard:
         if fr is not None and fr.key != self._last_image_key:
             if (self.replay is None) == (fr.key[0] == "live"):
                 self._last_image_key = fr.key
-                self._div_particles.text = self._particles_html(fr.png, fr.time)
+                self._div_particles.text = _html_text(self._particles_html(fr.png, fr.time))
                 self.n_image_updates += 1
         err = self.session.render.error if self.session is not None else None
         if err:
@@ -954,6 +960,21 @@ class Dashboard:
         pn.state.add_periodic_callback(self.update, period=self.period_ms)
         pn.state.on_session_destroyed(self.close)
         return self.template
+
+
+def _html_model(html, **kw):
+    """A Panel HTML model (a Bokeh model) showing ``html``."""
+    return _HTMLModel(text=_html_text(html), disable_math=True, run_scripts=False, **kw)
+
+
+def _html_text(html):
+    """``html`` as the text of a Panel HTML model.
+
+    Its view decodes the text as HTML and shows the result as markup
+    (``html_decode`` in Panel's ``html.ts``), so the markup is sent escaped,
+    as Panel's HTML pane does.
+    """
+    return _html_escape(html).replace('"', "&quot;")
 
 
 def _html_escape(text):

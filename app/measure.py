@@ -5,7 +5,8 @@
 headless Chromium (Playwright) and reports
 
 - **update rate**: how often the simulated-time readout and the particle
-  image change on the page, per second (polled in the page every 10 ms);
+  image change on the page, per second (polled in the page every 25 ms: an eighth of the 200 ms refresh, so no
+  change is missed, at less cost to the page than a 10 ms poll);
 - **display lag**: simulated time shown on the page against the server's
   newest snapshot (``/granviz/status``), converted to wall seconds;
 - **simulation speed in the dashboard**: the worker's steps/s from
@@ -36,9 +37,12 @@ from .browser import (DEEP_JS, IMG_SRC_JS, deep_text_js, free_port, launch_brows
 def standalone_rate(params, seconds=8.0, sample_every=None, run_file=None):
     """Steps/s of a bare ``Simulation.step`` loop in a fresh process.
 
-    The loop steps in chunks of one sample (``sample_every`` steps), as the
-    dashboard's worker does, after a warm-up of 1 s. With ``run_file`` it
-    starts from that file's checkpoint (the state the dashboard was in: a
+    The loop steps in chunks of 100 samples (``100 * sample_every`` steps,
+    one compiled call each, ~20 ms for N = 30) and samples nothing: the
+    fastest way to run the simulation, which the dashboard's worker (chunks
+    of ~10 ms, every sample recorded, slab densities and kymograph rows
+    computed) is held against. Warm-up 1 s. With ``run_file`` it starts
+    from that file's checkpoint (the state the dashboard was in: a
     clustered state costs more per step than a fresh random one).
     """
     code = (
@@ -51,7 +55,7 @@ def standalone_rate(params, seconds=8.0, sample_every=None, run_file=None):
         "    s = Simulation.from_state(p, ck)\n"
         "else:\n"
         "    s = Simulation(p)\n"
-        "m = int(sys.argv[3])\n"
+        "m = 100 * int(sys.argv[3])\n"
         "t0 = time.perf_counter()\n"
         "while time.perf_counter() - t0 < 1.0: s.step(m)\n"
         "k0 = s.step_count; t0 = time.perf_counter()\n"
@@ -105,7 +109,7 @@ async (ms) => {
     const src = im ? im.getAttribute('src') : null;
     if (t !== lastT) { nT += 1; lastT = t; times.push([performance.now() - t0, parseFloat(t)]); }
     if (src !== lastImg) { nImg += 1; lastImg = src; }
-    await new Promise(r => setTimeout(r, 10));
+    await new Promise(r => setTimeout(r, 25));
   }
   return {nT: nT, nImg: nImg, seconds: (performance.now() - t0) / 1000, times: times};
 }

@@ -20,6 +20,8 @@ import time as _time
 
 import numpy as np
 
+from .threads import lower_this_thread
+
 __all__ = ["RenderWorker", "RenderedFrame", "encode_png"]
 
 
@@ -138,6 +140,7 @@ class RenderWorker:
 
     def _main(self):
         renderer = None
+        lower_this_thread()  # the simulation thread first (app.threads)
         last_key = None
         try:
             while not self._stop.is_set():

@@ -4,6 +4,7 @@
 called by hand, as the server would call it on the session's thread.
 """
 
+import html
 import re
 import time
 
@@ -17,7 +18,7 @@ ARGS = {"hydro": "none", "n": "12", "seed": "2"}
 
 
 def readout(dash, cls):
-    m = re.search(rf'class="{cls}"[^>]*>([^<]*)<', dash._div_readouts.text)
+    m = re.search(rf'class="{cls}"[^>]*>([^<]*)<', html.unescape(dash._div_readouts.text))
     return m.group(1) if m else None
 
 
@@ -58,7 +59,7 @@ def test_updates_show_time_live_st_and_pause(dash):
     assert readout(dash, "gv-status") == "running"
     assert dash.kymo_plot.n_updates > 0
     pump(dash, lambda: dash.n_image_updates > 0, what="a particle image")
-    assert 'src="data:image/png;base64,' in dash._div_particles.text
+    assert 'src="data:image/png;base64,' in html.unescape(dash._div_particles.text)
     dash.w_st.value = 100.0
     pump(dash, lambda: readout(dash, "gv-st") == "100", what="St' = 100 on screen")
     assert dash.session.buffer.latest().st == 100.0

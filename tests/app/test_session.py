@@ -1,5 +1,6 @@
 """Session machinery: threads, the simulation cap, live St', restarts, saving."""
 
+import sys
 import threading
 import time
 
@@ -165,3 +166,26 @@ def test_worker_records_every_sample_of_its_chunks():
     assert np.allclose(s["v_bar"], vb, rtol=0, atol=1e-15)
     assert np.array_equal(s["n_collisions"], nc)
     assert nc[-1] > 0
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"),
+                    reason="per-thread nice values exist on Linux only")
+def test_presentation_threads_yield_to_the_simulation():
+    """The render and analysis threads run PRESENTATION_NICE nice levels
+    below the simulation thread, which keeps the process's priority."""
+    import os
+
+    from app.threads import PRESENTATION_NICE, thread_nice
+
+    base = os.getpriority(os.PRIO_PROCESS, 0)
+    s = DashboardSession(FAST, window_size=(64, 160)).start()
+    try:
+        running_snapshot(s, t_min=0.3)
+        wait_for(s.render.latest, what="a rendered frame")
+        nice = {t.name: thread_nice(t.native_id) for t in s.threads()}
+    finally:
+        s.stop()
+    want = min(19, base + PRESENTATION_NICE)
+    assert nice["granviz-sim"] == base
+    assert nice["granviz-render"] == want
+    assert nice["granviz-analysis"] == want

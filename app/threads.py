@@ -1,0 +1,51 @@
+"""Scheduling priority of the dashboard's presentation threads.
+
+The render thread (PyVista) and the analysis thread (running spectrum)
+draw pictures of the simulation; the simulation thread makes it. On a
+machine whose cores are shared with the browser, the three contend with
+the browser's own threads whenever the page updates. Raising the nice
+value of the presentation threads makes the kernel's scheduler give the
+simulation thread (and the browser) the CPU first; the pictures still get
+every idle cycle, which is most of them (measured with
+``python -m app.measure --hydro sd`` on 2 cores: the simulation's speed in
+the dashboard rose from 0.81-0.82 to 0.87-0.89 of a bare step loop, the
+update rate stayed at 4.7-5.1 Hz).
+
+Only on Linux, where a thread has its own nice value (``setpriority`` on
+the thread id); elsewhere nothing changes.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import threading
+
+__all__ = ["PRESENTATION_NICE", "lower_this_thread", "thread_nice"]
+
+#: Nice increment of the render and analysis threads.
+PRESENTATION_NICE = 10
+
+
+def lower_this_thread(increment=PRESENTATION_NICE):
+    """Raise the calling thread's nice value by ``increment`` (Linux only).
+
+    Returns
+    -------
+    bool
+        True if the priority was changed.
+    """
+    if not sys.platform.startswith("linux") or increment <= 0:
+        return False
+    tid = threading.get_native_id()
+    try:
+        os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid)
+                                                 + int(increment)))
+    except OSError:
+        return False
+    return True
+
+
+def thread_nice(native_id):
+    """Nice value of a thread of this process, by its native id (Linux)."""
+    return os.getpriority(os.PRIO_PROCESS, int(native_id))
