@@ -5,8 +5,9 @@
 headless Chromium (Playwright) and reports
 
 - **update rate**: how often the simulated-time readout and the particle
-  image change on the page, per second (polled in the page every 25 ms: an eighth of the 200 ms refresh, so no
-  change is missed, at less cost to the page than a 10 ms poll);
+  image change on the page, per second (polled in the page every 25 ms:
+  an eighth of the 200 ms refresh, so no change is missed, at less cost
+  to the page than a 10 ms poll);
 - **display lag**: simulated time shown on the page against the server's
   newest snapshot (``/granviz/status``), converted to wall seconds;
 - **simulation speed in the dashboard**: the worker's steps/s from
