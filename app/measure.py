@@ -143,7 +143,10 @@ def measure(hydro="sd", n=30, st=10.0, seconds=8.0, rounds=3, n_latency=5, port=
         if verbose:
             print(*a, flush=True)
 
-    params = SimParams(st=st, n=n, hydro=hydro)
+    from .dashboard import resolve_hydro
+
+    # a level, or a menu entry such as 'auto' (the settings it picks)
+    params = resolve_hydro(SimParams(st=st, n=n), hydro)
     out = {"hydro": hydro, "n": n, "st": st, "rounds": []}
     port = port or free_port()
     tmp = tempfile.mkdtemp(prefix="granviz-measure-")
@@ -253,7 +256,9 @@ def measure(hydro="sd", n=30, st=10.0, seconds=8.0, rounds=3, n_latency=5, port=
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--hydro", default=None, help="hydrodynamic level (default: SimParams')")
+    ap.add_argument("--hydro", default=None,
+                    help="hydrodynamic level or dashboard menu entry, e.g. auto "
+                         "(default: SimParams' level)")
     ap.add_argument("--n", type=int, default=30)
     ap.add_argument("--st", type=float, default=10.0)
     ap.add_argument("--seconds", type=float, default=8.0, help="length of a window, s")

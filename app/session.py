@@ -169,7 +169,7 @@ class DashboardSession:
         """The session's threads (for tests and the status page)."""
         out = [self.render.thread, self.analysis.thread]
         if self.worker is not None:
-            out.append(self.worker.thread)
+            out.extend(self.worker.threads)
         return out
 
     def stop(self, timeout=10.0):

@@ -16,14 +16,18 @@ Loop order, per chunk of samples (the same grid as
     i += k                                    # sample i is at step i * sample_every
     k = about CHUNK_SECONDS of stepping (1 .. MAX_CHUNK samples)
     every publish_interval seconds of wall time (or after a command):
-        slab densities and kymograph rows of the batch (vectorised),
-        append to the buffer, publish a new Snapshot
+        hand the raw samples and a new Snapshot to the recorder thread,
+        which computes slab densities and kymograph rows (vectorised),
+        appends them to the buffer and publishes the snapshot, in order
 
 The chunk is one call that holds the GIL only on the way in and out
-(:mod:`sim.stepper`): the session's server, render and analysis threads
-run Python beside it, and no Python runs per sample (measured with
-``python -m app.measure``: the simulation in the dashboard went from
-0.59-0.63 to 0.81-0.83 of a bare step loop's speed).
+(:mod:`sim.stepper`), no Python runs per sample, and the bookkeeping runs
+on the recorder thread (at the presentation threads' lower priority): the
+simulation thread spends its time stepping. Measured with
+``python -m app.measure`` (N = 30, 2 cores shared with the browser): the
+simulation in the dashboard runs at 0.82-0.88 of a bare step loop's speed
+with ``--hydro sd`` and 0.82-0.85 with ``--hydro auto`` (before this
+design: 0.59-0.63 and 0.67).
 
 Sample 0 is the initial configuration, as in run files.
 
@@ -44,6 +48,7 @@ import time as _time
 import numpy as np
 
 from .buffer import Snapshot
+from .threads import lower_this_thread
 
 __all__ = ["SimWorker", "SaveData", "DT_SAMPLE", "POSITION_EVERY", "N_SLABS", "N_BINS"]
 
@@ -93,6 +98,52 @@ class _Stop(Exception):
     pass
 
 
+class _Recorder:
+    """Thread that runs the worker's bookkeeping jobs, one at a time, in order.
+
+    The simulation thread hands over raw samples (z rows, V-bar, counts);
+    this thread computes their slab-density and kymograph rows and puts
+    them into the buffer with the snapshot, and runs the buffer's resets
+    between runs, so that the simulation thread spends its time stepping.
+    It runs at the presentation threads' lower priority (app.threads).
+    """
+
+    def __init__(self, name):
+        self._q = queue.Queue()
+        self.error = None
+        self.thread = threading.Thread(target=self._main, name=name, daemon=True)
+
+    def submit(self, fn, *args):
+        self._q.put((fn, args))
+
+    def flush(self):
+        """Wait until every job submitted so far has run."""
+        self._q.join()
+
+    def close(self, timeout=10.0):
+        """Run what is queued, then end the thread and join it."""
+        if self.thread.ident is None:
+            return True
+        self._q.put(None)
+        self.thread.join(timeout)
+        return not self.thread.is_alive()
+
+    def _main(self):
+        lower_this_thread()
+        while True:
+            job = self._q.get()
+            try:
+                if job is None:
+                    return
+                fn, args = job
+                try:
+                    fn(*args)
+                except Exception as exc:  # reported by the simulation thread
+                    self.error = exc
+            finally:
+                self._q.task_done()
+
+
 class SimWorker:
     """Background thread stepping one simulation and publishing snapshots.
 
@@ -123,7 +174,8 @@ class SimWorker:
     """
 
     def __init__(self, buffer, params, *, publish_interval=0.05, speed_limit=None,
-                 on_exit=None, paused=False, name="granviz-sim"):
+                 on_exit=None, paused=False, name="granviz-sim",
+                 recorder_name="granviz-record"):
         self.buffer = buffer
         self._params = params
         self._publish_interval = float(publish_interval)
@@ -133,6 +185,8 @@ class SimWorker:
         self._cmds = queue.SimpleQueue()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._main, name=name, daemon=True)
+        self._recorder = _Recorder(recorder_name)
+        self._lz = float(params.box[2])
         self._generation = 0
         self._sim = None
         self._status = "starting"
@@ -141,12 +195,19 @@ class SimWorker:
     # -- control (any thread) ------------------------------------------------
 
     def start(self):
+        self._recorder.thread.start()
         self._thread.start()
         return self
 
     @property
     def thread(self):
+        """The simulation thread."""
         return self._thread
+
+    @property
+    def threads(self):
+        """The simulation thread and its recorder thread."""
+        return [self._thread, self._recorder.thread]
 
     def is_alive(self):
         return self._thread.is_alive()
@@ -215,6 +276,7 @@ class SimWorker:
                 self._publish(force_snapshot=True)
             except Exception:  # never let a failing publish hide the exit
                 pass
+            self._recorder.close()
             if self._on_exit is not None:
                 self._on_exit()
 
@@ -229,7 +291,7 @@ class SimWorker:
         self._pending_frames = []
         self._rate = collections.deque()
         self._status, self._message = "starting", ""
-        self.buffer.reset(self._generation, params.n, N_SLABS, N_BINS)
+        self._recorder.submit(self.buffer.reset, self._generation, params.n, N_SLABS, N_BINS)
         self._publish(force_snapshot=True)
         try:
             plan = sampling_plan(params.dt, DT_SAMPLE, POSITION_EVERY)
@@ -275,28 +337,35 @@ class SimWorker:
                                          * self._plan.dt_sample, res["positions"][j],
                                          res["velocities"][j]))
 
-    def _rows(self):
+    @staticmethod
+    def _rows(pending, pending_frames, lz):
+        """History rows of raw samples and frames (runs on the recorder)."""
         from granviz.density import kymograph, slab_density
 
         samples = frames = None
-        if self._pending:
-            idx, step, t, z, vb, nc = (np.concatenate(c) for c in zip(*self._pending))
+        if pending:
+            idx, step, t, z, vb, nc = (np.concatenate(c) for c in zip(*pending))
             samples = {"index": idx, "step": step, "time": t,
-                       "slab": slab_density(z, self._lz, N_SLABS, SLAB_RULE),
-                       "kymo": kymograph(z, self._lz, N_BINS, KYMO_RULE),
+                       "slab": slab_density(z, lz, N_SLABS, SLAB_RULE),
+                       "kymo": kymograph(z, lz, N_BINS, KYMO_RULE),
                        "v_bar": vb, "n_collisions": nc}
-            self._pending = []
-        if self._pending_frames:
-            idx, step, t, p, v = zip(*self._pending_frames)
+        if pending_frames:
+            idx, step, t, p, v = zip(*pending_frames)
             frames = {"index": np.array(idx), "step": np.array(step), "time": np.array(t),
                       "positions": np.stack(p), "velocities": np.stack(v)}
-            self._pending_frames = []
         return samples, frames
 
+    def _record(self, pending, pending_frames, lz, snap):
+        samples, frames = self._rows(pending, pending_frames, lz)
+        self.buffer.publish(snap, samples, frames)
+
     def _publish(self, force_snapshot=False):
-        samples, frames = self._rows() if self._sim is not None else (None, None)
-        if samples is None and frames is None and not force_snapshot:
+        """Hand the samples so far and a new snapshot to the recorder."""
+        pending, pending_frames = ((self._pending, self._pending_frames)
+                                   if self._sim is not None else ([], []))
+        if not pending and not pending_frames and not force_snapshot:
             return
+        self._pending, self._pending_frames = [], []
         sim = self._sim
         now = _time.perf_counter()
         sps, tps = self._step_rate(now)
@@ -315,7 +384,8 @@ class SimWorker:
                 wall_positions=sim.wall_positions, box=sim.box, steps_per_s=sps,
                 time_per_s=tps, n_samples=self._i + 1, segment_start=self._segment_start,
                 dt_sample=self._plan.dt_sample, wall_clock=now)
-        self.buffer.publish(snap, samples, frames)
+        self._recorder.submit(self._record, pending, pending_frames,
+                              self._lz, snap)
         self._last_publish = now
 
     def _step_rate(self, now):
@@ -381,6 +451,9 @@ class SimWorker:
         if self._sim is None:
             return RuntimeError("no simulation to save (" + (self._message or self._status) + ")")
         self._publish()  # all samples into the buffer, so history == state
+        self._recorder.flush()
+        if self._recorder.error is not None:
+            return RuntimeError(f"recording the samples failed: {self._recorder.error!r}")
         sim = self._sim
         samples = self.buffer.samples()
         frames = self.buffer.frames()
@@ -436,6 +509,11 @@ class SimWorker:
             self._chunk = int(min(MAX_CHUNK, max(1, CHUNK_SECONDS / max(per, 1e-9))))
             if now - self._last_publish >= self._publish_interval:
                 self._publish(force_snapshot=True)
+                if self._recorder.error is not None:
+                    self._status = "error"
+                    self._message = f"recording the samples failed: {self._recorder.error!r}"
+                    self._sim = None
+                    self._publish(force_snapshot=True)
             if self._speed_limit is not None:
                 self._throttle(now)
 

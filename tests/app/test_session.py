@@ -189,3 +189,28 @@ def test_presentation_threads_yield_to_the_simulation():
     assert nice["granviz-sim"] == base
     assert nice["granviz-render"] == want
     assert nice["granviz-analysis"] == want
+
+
+def test_a_failing_recorder_shows_an_error_and_the_thread_ends():
+    """If the recorder thread cannot make history rows, the run stops with
+    an error status saying so (not a silent gap), and no thread is left."""
+    from app.buffer import SnapshotBuffer
+    from app.worker import SimWorker
+
+    class Broken(SimWorker):
+        @staticmethod
+        def _rows(pending, pending_frames, lz):
+            if pending and pending[0][0][0] > 0:
+                raise RuntimeError("disk on fire")
+            return SimWorker._rows(pending, pending_frames, lz)
+
+    buf = SnapshotBuffer()
+    w = Broken(buf, FAST).start()
+    try:
+        snap = wait_for(lambda: (lambda x: x if x is not None and x.status == "error"
+                                 else None)(buf.latest()), what="an error snapshot")
+        assert "recording the samples failed" in snap.message
+        assert "disk on fire" in snap.message
+    finally:
+        assert w.stop(timeout=10)
+    assert not any(t.is_alive() for t in w.threads)

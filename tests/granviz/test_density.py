@@ -87,6 +87,34 @@ def test_volume_rule_against_quadrature(zc):
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-11)
 
 
+def _volume_slabs_numpy(z, lz, n_slabs, radius):
+    """The vectorised numpy form of the volume rule (one bincount per pass)."""
+    zw = np.mod(z, lz)
+    h = lz / n_slabs
+    n_frames = zw.shape[0]
+    offset = (np.arange(n_frames) * n_slabs)[:, None]
+    k_lo = np.floor((zw - radius) / h).astype(np.int64)
+    out = np.zeros(n_frames * n_slabs)
+    f_lower = cap_fraction_below((k_lo * h - zw) / radius)
+    for j in range(int(math.floor(2.0 * radius / h)) + 2):
+        k = k_lo + j
+        f_upper = cap_fraction_below(((k + 1) * h - zw) / radius)
+        out += np.bincount((np.mod(k, n_slabs) + offset).ravel(),
+                           weights=(f_upper - f_lower).ravel(), minlength=n_frames * n_slabs)
+        f_lower = f_upper
+    return out.reshape(n_frames, n_slabs)
+
+
+@pytest.mark.parametrize("lz,n_slabs,radius", [(80.0, 80, 1.0), (80.0, 20, 1.0),
+                                                (33.3, 7, 1.0), (10.0, 40, 0.7)])
+def test_volume_rule_kernel_is_bitwise_the_numpy_form(lz, n_slabs, radius):
+    rng = np.random.default_rng(3)
+    z = rng.uniform(-5.0, 90.0, size=(300, 30))
+    z[0, :3] = [0.0, lz - 1e-13, -1e-300]
+    got = slab_density(z, lz, n_slabs=n_slabs, rule="volume", radius=radius)
+    assert np.array_equal(got, _volume_slabs_numpy(z, lz, n_slabs, radius))
+
+
 def test_slab_density_single_frame_shape_and_default_rule():
     z = np.array([1.0, 5.0, 6.0, 79.0])
     dens = slab_density(z, LZ)
