@@ -45,8 +45,8 @@ def add_arguments(p):
                    help="sampling interval of slab density and kymograph, a/U0 (default 0.3)")
     p.add_argument("--position-every", type=float, default=1.5, metavar="DT",
                    help="interval of stored positions/velocities, a/U0 (default 1.5)")
-    p.add_argument("--flush-every", type=float, default=30.0, metavar="DT",
-                   help="simulated time between flushes and checkpoints, a/U0 (default 30)")
+    p.add_argument("--flush-every", type=float, default=300.0, metavar="DT",
+                   help="simulated time between flushes and checkpoints, a/U0 (default 300)")
     p.add_argument("--flush-seconds", type=float, default=60.0, metavar="S",
                    help="also flush after this much wall time (default 60 s)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -110,8 +110,11 @@ KYMO_T_MAX = 6000.0
 #: measures it again and the report says if a transient reaches into the
 #: spectral record.
 TRANSIENT_ALLOWANCE = 3000.0
-#: Simulated time between flushes (and checkpoints) of a run file, a/U0.
-FLUSH_EVERY = 30.0
+#: Simulated time between flushes (and checkpoints) of a run file, a/U0
+#: (the run loop's default).
+FLUSH_EVERY = 300.0
+#: Run lengths are rounded up to a multiple of this, a/U0.
+T_END_STEP = 30.0
 #: Interval of stored particle frames in reproduce runs, a/U0.  The analysis
 #: needs only the per-sample slab series and kymograph; sparse frames keep a
 #: run file of ~8000 a/U0 near 25 MB.
@@ -122,10 +125,10 @@ def default_t_end(transient=TRANSIENT_ALLOWANCE, n_last=N_LAST, dt_sample=DT_SAM
     """Run length: the transient plus the spectral record, at least 6000 a/U0.
 
     Returns ``max(6000, transient + n_last * dt_sample)`` rounded up to a
-    multiple of :data:`FLUSH_EVERY`, in a/U0.
+    multiple of :data:`T_END_STEP`, in a/U0.
     """
     t = max(KYMO_T_MAX, float(transient) + n_last * dt_sample)
-    return math.ceil(t / FLUSH_EVERY - 1e-9) * FLUSH_EVERY
+    return math.ceil(t / T_END_STEP - 1e-9) * T_END_STEP
 
 
 #: Default run length of ``granviz reproduce``, a/U0 (7920 = 3000 + 4915.2, rounded up).

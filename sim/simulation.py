@@ -372,10 +372,11 @@ class Simulation:
         if not math.isfinite(t_end):
             raise ValueError(f"t_end must be finite, got {t_end!r}")
         n_target = int(math.ceil(t_end / self.params.dt - 1e-9))
+        if callback is None:
+            return self.step(max(0, n_target - self.step_count))
         while self.step_count < n_target:
             self.step(1)
-            if callback is not None:
-                callback(self)
+            callback(self)
         return self
 
     # -- checkpoints ----------------------------------------------------------

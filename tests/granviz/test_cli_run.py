@@ -272,3 +272,29 @@ def test_analyze_refuses_a_run_too_short_to_analyse(tmp_path, capsys):
     run_to_file(SimParams(n=5, hydro="none"), 3.0, out, progress=False)
     code, _, err = _granviz(capsys, "analyze", out)
     assert code == 2 and "only 11 samples" in err and err.count("\n") == 1
+
+
+def test_batched_loop_writes_the_per_sample_file(tmp_path):
+    """Without a callback the loop steps chunks of samples in one compiled
+    call; the file is bitwise the one the per-sample loop (taken when a
+    callback is given) writes: every dataset, rows, frames and checkpoint."""
+    import h5py
+
+    params = SimParams.preset("b", seed=4, n=16)
+    seen = []
+    run_to_file(params, 90.0, tmp_path / "one.h5", progress=False, flush_every=30.0,
+                callback=lambda sim, i: seen.append(i))
+    run_to_file(params, 90.0, tmp_path / "batch.h5", progress=False, flush_every=30.0)
+    assert seen == list(range(0, 301))  # sample 0 is the initial configuration
+
+    def datasets(path):
+        out = {}
+        with h5py.File(path, "r") as f:
+            f.visititems(lambda name, obj: out.__setitem__(name, obj[()])
+                         if isinstance(obj, h5py.Dataset) else None)
+        return out
+
+    a, b = datasets(tmp_path / "one.h5"), datasets(tmp_path / "batch.h5")
+    assert a.keys() == b.keys() and len(a) > 20
+    for k in a:
+        assert np.array_equal(np.asarray(a[k]), np.asarray(b[k])), k

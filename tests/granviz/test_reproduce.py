@@ -171,7 +171,8 @@ def test_ensure_run_resumes_and_extends_bitwise(tmp_path):
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        run_to_file(params, 60.0, part, progress=False, position_every=15.0, callback=stop)
+        run_to_file(params, 60.0, part, progress=False, position_every=15.0, flush_every=30.0,
+                    callback=stop)
     assert not path.exists()
     res = ensure_run(params, 60.0, path)
     assert res["status"] == "resumed" and res["resumed_from"] == pytest.approx(30.0)
