@@ -79,9 +79,11 @@ def _core(args):
     print(f"paper run (b) at dt = {dt}: {res['run_b']['a_per_wall_s']:.0f} a/U0 per wall-second")
     if "compile" in res:
         c = res["compile"]
+        first = ", ".join(f"{h} {c['cold'][h + '_first_steps_s']:.1f} s"
+                          for h in ("none", "rpy", "sd"))
         print(f"first run (cold numba cache): {c['cold']['total_s']:.1f} s in all "
-              f"(sd first steps {c['cold']['sd_first_steps_s']:.1f} s); "
-              f"later runs (warm cache): {c['warm']['total_s']:.1f} s")
+              f"(first steps: {first}; the stepping kernel compiles with the first "
+              f"level); later runs (warm cache): {c['warm']['total_s']:.1f} s")
     if "dt_check" in res:
         for r in res["dt_check"]:
             print(f"dt {r['dt']:g} -> {r['dt_half']:g}: V-bar {r['vbar']:.4f} -> {r['vbar_half']:.4f}, "
