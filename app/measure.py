@@ -5,9 +5,8 @@
 headless Chromium (Playwright) and reports
 
 - **update rate**: how often the simulated-time readout and the particle
-  image change on the page, per second (polled in the page every 25 ms:
-  an eighth of the 200 ms refresh, so no change is missed, at less cost
-  to the page than a 10 ms poll);
+  image change on the page, per second (counted in the page by
+  MutationObservers, which cost the page nothing between changes);
 - **display lag**: simulated time shown on the page against the server's
   newest snapshot (``/granviz/status``), converted to wall seconds;
 - **simulation speed in the dashboard**: the worker's steps/s from
@@ -100,18 +99,29 @@ def runner_rate(run_file, seconds, steps_per_s_guess):
 
 POLL_JS = """
 async (ms) => {
+  // MutationObservers on the readouts' and the particle panel's shadow roots:
+  // the page does work only when the dashboard changes it (a poll timer that
+  // searched the shadow DOM every few ms cost the page measurable CPU)
   const t0 = performance.now();
+  const rHost = window.__gvDeep('.gv-readouts'), pHost = window.__gvDeep('.gv-particles');
+  const rRoot = rHost.shadowRoot || rHost, pRoot = pHost.shadowRoot || pHost;
   let lastT = null, lastImg = null, nT = 0, nImg = 0;
   const times = [];
-  while (performance.now() - t0 < ms) {
-    const e = window.__gvDeep('.gv-time');
-    const im = window.__gvDeep('.gv-particles', 'img');
+  const check = () => {
+    const e = rRoot.querySelector('.gv-time');
     const t = e ? e.textContent.trim() : null;
-    const src = im ? im.getAttribute('src') : null;
     if (t !== lastT) { nT += 1; lastT = t; times.push([performance.now() - t0, parseFloat(t)]); }
+    const im = pRoot.querySelector('img');
+    const src = im ? im.getAttribute('src') : null;
     if (src !== lastImg) { nImg += 1; lastImg = src; }
-    await new Promise(r => setTimeout(r, 25));
+  };
+  check();
+  const obs = new MutationObserver(check);
+  for (const root of [rRoot, pRoot]) {
+    obs.observe(root, {subtree: true, childList: true, characterData: true, attributes: true});
   }
+  await new Promise(r => setTimeout(r, ms));
+  obs.disconnect();
   return {nT: nT, nImg: nImg, seconds: (performance.now() - t0) / 1000, times: times};
 }
 """
@@ -133,7 +143,9 @@ def measure(hydro="sd", n=30, st=10.0, seconds=8.0, rounds=3, n_latency=5, port=
     (update rate and simulation speed measured), then it is paused and the
     stand-alone loop runs for ``seconds`` in a fresh process. Each round's
     ratio compares two neighbouring windows, which cancels most of the
-    drift of a shared machine's load.
+    drift of a shared machine's load; ``ratio_bracketed`` compares each
+    dashboard window (from the second on) with the mean of the stand-alone
+    windows just before and just after it.
     """
     from playwright.sync_api import sync_playwright
 
@@ -201,7 +213,15 @@ def measure(hydro="sd", n=30, st=10.0, seconds=8.0, rounds=3, n_latency=5, port=
                     f"{rd['server_thread_cores']}; sim thread waiting for a CPU "
                     f"{sim_wait:.0%}, sleeping (GIL, locks) {rd['sim_sleeping']:.0%} of the time")
                 time.sleep(1.0)
-            for key in ("ratio", "ratio_to_runner", "update_hz_time", "update_hz_image",
+            # the same ratio against the mean of the stand-alone windows just
+            # before and just after each dashboard window (rounds 2 on): a
+            # load that drifts linearly over the two cancels
+            for prev, rd in zip(out["rounds"], out["rounds"][1:]):
+                rd["ratio_bracketed"] = rd["dashboard_steps_per_s"] / (
+                    0.5 * (prev["standalone_steps_per_s"] + rd["standalone_steps_per_s"]))
+            out["rounds"][0]["ratio_bracketed"] = float("nan")
+            for key in ("ratio", "ratio_bracketed", "ratio_to_runner", "update_hz_time",
+                        "update_hz_image",
                         "dashboard_steps_per_s", "standalone_steps_per_s",
                         "runner_steps_per_s"):
                 vals = [rd[key] for rd in out["rounds"] if rd[key] == rd[key]]
@@ -243,7 +263,10 @@ def measure(hydro="sd", n=30, st=10.0, seconds=8.0, rounds=3, n_latency=5, port=
     finally:
         stop_server(srv)
         shutil.rmtree(tmp, ignore_errors=True)
-    say(f"median of {rounds} rounds: dashboard / stand-alone = {out['ratio']:.2f}, "
+    say(f"median of {rounds} rounds: dashboard / stand-alone = {out['ratio']:.2f} "
+        f"(range {min(r['ratio'] for r in out['rounds']):.2f}-"
+        f"{max(r['ratio'] for r in out['rounds']):.2f}; against the stand-alone windows "
+        f"before and after: {out['ratio_bracketed']:.2f}), "
         f"dashboard / granviz run = {out['ratio_to_runner']:.2f}; updates "
         f"{out['update_hz_time']:.1f} Hz (readout), {out['update_hz_image']:.1f} Hz (image); "
         f"display lag {out['display_lag_s']:.2f} s")

@@ -63,7 +63,7 @@ N_BINS = 80
 #: Wall seconds of one compiled stepping call (commands wait at most this
 #: long), and the most samples in one call.
 CHUNK_SECONDS = 0.01
-MAX_CHUNK = 64
+MAX_CHUNK = 512
 SLAB_RULE = "count"
 KYMO_RULE = "volume"
 
