@@ -10,9 +10,9 @@ headless Chromium (Playwright) and reports
 - **display lag**: simulated time shown on the page against the server's
   newest snapshot (``/granviz/status``), converted to wall seconds;
 - **simulation speed in the dashboard**: the worker's steps/s from
-  ``/granviz/status``, against **stand-alone** ``Simulation.step`` of the
-  same parameters in a fresh process without a server (before and after,
-  so that drifting machine load shows);
+  ``/granviz/status``, against **stand-alone** ``Simulation.step`` over the
+  same steps (replayed from a run file saved just before the window) in a
+  fresh process without a server, right after the window;
 - **slider latency**: from a key press on the St' slider to the new St'
   readout on the page, and to the next particle image after it.
 
@@ -34,39 +34,55 @@ import time
 from .browser import (DEEP_JS, IMG_SRC_JS, deep_text_js, free_port, launch_browser,
                       start_server, status, stop_server)
 
-def standalone_rate(params, seconds=8.0, sample_every=None, run_file=None):
-    """Steps/s of a bare ``Simulation.step`` loop in a fresh process.
+def replay_rate(run_file, k_start, k_end, sample_every):
+    """Steps/s of a bare ``Simulation.step`` loop over steps ``k_start..k_end``.
 
-    The loop steps in chunks of 100 samples (``100 * sample_every`` steps,
-    one compiled call each, ~20 ms for N = 30) and samples nothing: the
-    fastest way to run the simulation, which the dashboard's worker (chunks
-    of ~10 ms, every sample recorded, slab densities and kymograph rows
-    computed) is held against. Warm-up 1 s. With ``run_file`` it starts
-    from that file's checkpoint (the state the dashboard was in: a
-    clustered state costs more per step than a fresh random one).
+    From the checkpoint of ``run_file`` (saved by the dashboard just before
+    its measured window) the loop steps untimed to step ``k_start`` (where
+    the window began), then times the steps to ``k_end`` (where it ended).
+    The run is deterministic, so these are the very steps, through the very
+    configurations, that the dashboard timed: the per-step cost depends on
+    the configuration (clusters bring more lubrication pairs and
+    collisions), which a window of other steps would add as noise.
+
+    It steps in chunks of 100 samples (``100 * sample_every`` steps, one
+    compiled call each) and samples nothing: the fastest way to run the
+    simulation, which the dashboard's worker (every sample recorded, rows
+    computed, the page served) is held against. A throw-away simulation
+    takes the first steps, so that loading the compiled kernels is not timed.
+
+    Returns
+    -------
+    (float, sim.Simulation)
+        Steps per second, and the simulation at step ``k_end``.
     """
-    code = (
-        "import json, sys, time\n"
-        "from sim import SimParams, Simulation\n"
-        "p = SimParams.from_dict(json.loads(sys.argv[1]))\n"
-        "if sys.argv[4]:\n"
-        "    from granviz.runfile import open_run\n"
-        "    with open_run(sys.argv[4]) as rf: p, ck = rf.params, rf.checkpoint\n"
-        "    s = Simulation.from_state(p, ck)\n"
-        "else:\n"
-        "    s = Simulation(p)\n"
-        "m = 100 * int(sys.argv[3])\n"
-        "t0 = time.perf_counter()\n"
-        "while time.perf_counter() - t0 < 1.0: s.step(m)\n"
-        "k0 = s.step_count; t0 = time.perf_counter()\n"
-        "while time.perf_counter() - t0 < float(sys.argv[2]): s.step(m)\n"
-        "print((s.step_count - k0) / (time.perf_counter() - t0))\n")
-    if sample_every is None:
-        sample_every = max(1, round(0.3 / params.dt))
-    d = params.to_dict()
+    from granviz.runfile import open_run
+    from sim import Simulation
+
+    with open_run(run_file) as rf:
+        p, ck = rf.params, rf.checkpoint
+    Simulation.from_state(p, ck).step(5)
+    s = Simulation.from_state(p, ck)
+    k_start, k_end, m = int(k_start), int(k_end), 100 * int(sample_every)
+    if not s.step_count <= k_start <= k_end:
+        raise ValueError(f"need checkpoint step {s.step_count} <= k_start {k_start} "
+                         f"<= k_end {k_end}")
+    while s.step_count < k_start:
+        s.step(min(m, k_start - s.step_count))
+    t0 = time.perf_counter()
+    while s.step_count < k_end:
+        s.step(min(m, k_end - s.step_count))
+    return (k_end - k_start) / max(time.perf_counter() - t0, 1e-9), s
+
+
+def standalone_rate(run_file, k_start, k_end, sample_every):
+    """:func:`replay_rate` in a fresh process (one BLAS thread): steps/s."""
+    code = ("import sys\n"
+            "from app.measure import replay_rate\n"
+            "print(replay_rate(sys.argv[1], *map(int, sys.argv[2:5]))[0])\n")
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
-    out = subprocess.run([sys.executable, "-c", code, json.dumps(d, default=float),
-                          str(seconds), str(sample_every), os.fspath(run_file or "")],
+    out = subprocess.run([sys.executable, "-c", code, os.fspath(run_file), str(int(k_start)),
+                          str(int(k_end)), str(int(sample_every))],
                          capture_output=True, text=True, env=env, check=True)
     return float(out.stdout.strip().splitlines()[-1])
 
@@ -139,13 +155,13 @@ def measure(hydro="sd", n=30, st=10.0, seconds=8.0, rounds=3, n_latency=5, port=
             max_sims=2, verbose=True):
     """Run the whole measurement; returns a dict of numbers (see module docstring).
 
-    Rounds alternate: the dashboard runs for ``seconds`` with the page open
-    (update rate and simulation speed measured), then it is paused and the
-    stand-alone loop runs for ``seconds`` in a fresh process. Each round's
-    ratio compares two neighbouring windows, which cancels most of the
-    drift of a shared machine's load; ``ratio_bracketed`` compares each
-    dashboard window (from the second on) with the mean of the stand-alone
-    windows just before and just after it.
+    Each round: pause, save the run (the state at the start of the window),
+    resume; the dashboard runs for ``seconds`` with the page open (update
+    rate and simulation speed measured); pause; a fresh process replays
+    exactly the steps of that window from the saved state, timed
+    (:func:`standalone_rate`); resume. A round's ratio compares the same
+    steps run both ways, close together in time, which cancels both the
+    configuration's cost and most of the drift of a shared machine's load.
     """
     from playwright.sync_api import sync_playwright
 
@@ -174,26 +190,38 @@ def measure(hydro="sd", n=30, st=10.0, seconds=8.0, rounds=3, n_latency=5, port=
             page.wait_for_function(f"parseFloat({deep_text_js('.gv-time')}) > 0",
                                    timeout=120000)
             time.sleep(2.0)
-            for r in range(rounds):
-                st0, w0 = status(port), time.monotonic()
-                res = page.evaluate(POLL_JS, int(seconds * 1000))
-                st1, w1 = status(port), time.monotonic()
-                rate = (st1["runs"][0]["time"] - st0["runs"][0]["time"]) / params.dt / (w1 - w0)
-                dt_w = w1 - w0
-                t0s, t1s = st0["thread_times_s"], st1["thread_times_s"]
-                cpu = {k: (t1s[k][0] - v[0]) / dt_w for k, v in t0s.items() if k in t1s}
-                sim_wait = ((t1s["granviz-sim"][1] - t0s["granviz-sim"][1]) / dt_w
-                            if "granviz-sim" in t0s and "granviz-sim" in t1s else float("nan"))
-                _paused(page, True)
-                path = os.path.join(tmp, f"round{r}.h5")
+            sample_every = max(1, round(0.3 / params.dt))
+
+            def save(path):
                 page.locator(".gv-save-path input").fill(path)
                 page.locator(".gv-save-path input").press("Enter")
                 time.sleep(0.3)
                 page.locator(".gv-save button").click()
                 page.wait_for_function(
                     f"({deep_text_js('.gv-alert')} || '').includes({json.dumps(path)})",
-                    timeout=30000)
-                alone = standalone_rate(params, seconds=seconds, run_file=path)
+                    timeout=60000)
+
+            for r in range(rounds):
+                # the state just before the window: the stand-alone loop
+                # replays the window's own steps from it
+                _paused(page, True)
+                path = os.path.join(tmp, f"round{r}.h5")
+                save(path)
+                _paused(page, False)
+                time.sleep(0.5)
+                st0, w0 = status(port), time.monotonic()
+                res = page.evaluate(POLL_JS, int(seconds * 1000))
+                st1, w1 = status(port), time.monotonic()
+                _paused(page, True)
+                k_start = round(st0["runs"][0]["time"] / params.dt)
+                k_end = round(st1["runs"][0]["time"] / params.dt)
+                dt_w = w1 - w0
+                rate = (k_end - k_start) / dt_w
+                t0s, t1s = st0["thread_times_s"], st1["thread_times_s"]
+                cpu = {k: (t1s[k][0] - v[0]) / dt_w for k, v in t0s.items() if k in t1s}
+                sim_wait = ((t1s["granviz-sim"][1] - t0s["granviz-sim"][1]) / dt_w
+                            if "granviz-sim" in t0s and "granviz-sim" in t1s else float("nan"))
+                alone = standalone_rate(path, k_start, k_end, sample_every)
                 runner = runner_rate(path, seconds, alone)
                 _paused(page, False)
                 rd = {"dashboard_steps_per_s": rate, "standalone_steps_per_s": alone,
@@ -213,15 +241,7 @@ def measure(hydro="sd", n=30, st=10.0, seconds=8.0, rounds=3, n_latency=5, port=
                     f"{rd['server_thread_cores']}; sim thread waiting for a CPU "
                     f"{sim_wait:.0%}, sleeping (GIL, locks) {rd['sim_sleeping']:.0%} of the time")
                 time.sleep(1.0)
-            # the same ratio against the mean of the stand-alone windows just
-            # before and just after each dashboard window (rounds 2 on): a
-            # load that drifts linearly over the two cancels
-            for prev, rd in zip(out["rounds"], out["rounds"][1:]):
-                rd["ratio_bracketed"] = rd["dashboard_steps_per_s"] / (
-                    0.5 * (prev["standalone_steps_per_s"] + rd["standalone_steps_per_s"]))
-            out["rounds"][0]["ratio_bracketed"] = float("nan")
-            for key in ("ratio", "ratio_bracketed", "ratio_to_runner", "update_hz_time",
-                        "update_hz_image",
+            for key in ("ratio", "ratio_to_runner", "update_hz_time", "update_hz_image",
                         "dashboard_steps_per_s", "standalone_steps_per_s",
                         "runner_steps_per_s"):
                 vals = [rd[key] for rd in out["rounds"] if rd[key] == rd[key]]
@@ -265,8 +285,7 @@ def measure(hydro="sd", n=30, st=10.0, seconds=8.0, rounds=3, n_latency=5, port=
         shutil.rmtree(tmp, ignore_errors=True)
     say(f"median of {rounds} rounds: dashboard / stand-alone = {out['ratio']:.2f} "
         f"(range {min(r['ratio'] for r in out['rounds']):.2f}-"
-        f"{max(r['ratio'] for r in out['rounds']):.2f}; against the stand-alone windows "
-        f"before and after: {out['ratio_bracketed']:.2f}), "
+        f"{max(r['ratio'] for r in out['rounds']):.2f}), "
         f"dashboard / granviz run = {out['ratio_to_runner']:.2f}; updates "
         f"{out['update_hz_time']:.1f} Hz (readout), {out['update_hz_image']:.1f} Hz (image); "
         f"display lag {out['display_lag_s']:.2f} s")

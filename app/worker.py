@@ -24,10 +24,11 @@ The chunk is one call that holds the GIL only on the way in and out
 (:mod:`sim.stepper`), no Python runs per sample, and the bookkeeping runs
 on the recorder thread (at the presentation threads' lower priority): the
 simulation thread spends its time stepping. Measured with
-``python -m app.measure`` (N = 30, 2 cores shared with the browser): the
-simulation in the dashboard runs at 0.82-0.88 of a bare step loop's speed
-with ``--hydro sd`` and 0.82-0.85 with ``--hydro auto`` (before this
-design: 0.59-0.63 and 0.67).
+``python -m app.measure --seconds 6 --rounds 8`` (N = 30, 2 cores shared
+with the browser, the same steps replayed stand-alone): the simulation in
+the dashboard runs at a median 0.88 of a bare step loop's speed with
+``--hydro sd`` and 0.85 with ``--hydro auto`` (before this design: 0.59-0.75
+and 0.67).
 
 Sample 0 is the initial configuration, as in run files.
 
