@@ -132,6 +132,8 @@ SPEEDS = {"as fast as possible": None, "300 a/U0 per s": 300.0, "100 a/U0 per s"
 #: Most kymograph columns sent to the browser; longer windows are averaged
 #: over blocks of samples.
 MAX_KYMO_COLUMNS = 400
+#: Samples of its run a tab keeps in memory by default (39 000 a/U0 at 0.3).
+DEFAULT_HISTORY = 2 ** 17
 #: Windows longer than this many samples are redrawn once a second only.
 LONG_WINDOW_ROWS = 12000
 
@@ -225,11 +227,15 @@ class Dashboard:
         relative paths are taken inside it and paths leading out of it are
         refused (the server passes one: a browser should not read or write
         arbitrary files of the server's user). None: no restriction.
+    history : int, optional
+        Samples of its run the tab keeps in memory (default
+        :data:`DEFAULT_HISTORY`); older ones are dropped, and a save says so.
     """
 
     def __init__(self, slots=None, args=None, base_params=None, period_ms=200, max_fps=6.0,
-                 run_dir=None):
+                 run_dir=None, history=None):
         self.slots = slots
+        self.history = DEFAULT_HISTORY if history is None else int(history)
         self.run_dir = None if run_dir is None else os.path.realpath(os.fspath(run_dir))
         self.period_ms = int(period_ms)
         self.max_fps = float(max_fps)
@@ -455,7 +461,8 @@ class Dashboard:
             return True
         s = DashboardSession(self.params, self.slots, paused=self._start_paused,
                              speed_limit=self._speed, window_size=PARTICLE_SIZE,
-                             color_by=self._color, max_fps=self.max_fps)
+                             color_by=self._color, max_fps=self.max_fps,
+                             max_samples=self.history)
         try:
             s.start()
         except RuntimeError as exc:

@@ -105,7 +105,7 @@ def _status_handler_class():
 StatusHandler = None  # set on first use (tornado imported lazily)
 
 
-def make_app(slots, base_params=None, period_ms=200, max_fps=6.0, run_dir=None):
+def make_app(slots, base_params=None, period_ms=200, max_fps=6.0, run_dir=None, history=None):
     """The Panel app function: builds one Dashboard per session.
 
     Parameters
@@ -120,13 +120,16 @@ def make_app(slots, base_params=None, period_ms=200, max_fps=6.0, run_dir=None):
     run_dir : str, optional
         Directory run files are saved to and opened from (see
         :class:`app.dashboard.Dashboard`).
+    history : int, optional
+        Samples each tab keeps in memory (see :class:`app.dashboard.Dashboard`).
     """
     from .dashboard import Dashboard
 
     def app():
         args = dict(pn.state.session_args or {})
         dash = Dashboard(slots=slots, args=args, base_params=base_params,
-                         period_ms=period_ms, max_fps=max_fps, run_dir=run_dir)
+                         period_ms=period_ms, max_fps=max_fps, run_dir=run_dir,
+                         history=history)
         return dash.servable()
 
     return app
@@ -134,7 +137,7 @@ def make_app(slots, base_params=None, period_ms=200, max_fps=6.0, run_dir=None):
 
 def serve(port=5006, address="127.0.0.1", max_sims=None, *, show=False, threaded=False,
           websocket_origin=None, base_params=None, period_ms=200, max_fps=6.0,
-          run_dir=None, verbose=True):
+          run_dir=None, history=None, verbose=True):
     """Serve the dashboard.
 
     Parameters
@@ -160,6 +163,8 @@ def serve(port=5006, address="127.0.0.1", max_sims=None, *, show=False, threaded
     run_dir : str, optional
         Directory the dashboards save run files to and open them from
         (default: the current directory); paths leading out are refused.
+    history : int, optional
+        Samples each tab keeps in memory (default 2**17).
     verbose : bool
         Print the address.
 
@@ -186,7 +191,7 @@ def serve(port=5006, address="127.0.0.1", max_sims=None, *, show=False, threaded
     pn.extension(design=local_fast_design())
     pn.config.design = local_fast_design()
     server = pn.serve(
-        make_app(slots, base_params, period_ms, max_fps, run_dir),
+        make_app(slots, base_params, period_ms, max_fps, run_dir, history),
         port=port, address=address, show=show, threaded=threaded, start=True,
         title="granviz", verbose=verbose,
         websocket_origin=origins or None,

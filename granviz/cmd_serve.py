@@ -24,6 +24,10 @@ def add_arguments(p):
     p.add_argument("--run-dir", metavar="DIR", default=None,
                    help="directory the dashboard saves run files to and opens them from "
                         "(default: the current directory; paths leading out are refused)")
+    p.add_argument("--history", type=int, default=None, metavar="SAMPLES",
+                   help="samples of its run a tab keeps in memory, one per 0.3 a/U0 "
+                        "(default 131072 = 2**17: 39 000 a/U0, ~60 MB; older ones are "
+                        "dropped, and a save then says so)")
     p.add_argument("--show", action="store_true", help="open a browser tab")
 
 
@@ -36,6 +40,9 @@ def main(args):
         raise CommandError(f"--port must lie in 1..65535, got {args.port}")
     if args.max_sims is not None and args.max_sims < 1:
         raise CommandError(f"--max-sims must be >= 1, got {args.max_sims}")
+    if args.history is not None and args.history < 1024:
+        raise CommandError(f"--history must be >= 1024 samples (a spectrum needs a few "
+                           f"hundred), got {args.history}")
     from app.server import serve
     from app.session import default_max_sims
 
@@ -47,7 +54,7 @@ def main(args):
     try:
         serve(port=args.port, address=args.address, max_sims=k, show=args.show,
               websocket_origin=args.allow_websocket_origin, run_dir=args.run_dir,
-              threaded=False, verbose=False)
+              history=args.history, threaded=False, verbose=False)
     except OSError as exc:
         raise CommandError(f"cannot listen on {args.address}:{args.port}: {exc}") from None
     return 0

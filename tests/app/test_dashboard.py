@@ -207,3 +207,13 @@ def test_auto_is_the_default_and_runs_the_measured_cheapest_settings():
         assert f"r_lub {want['r_lub']:g}" in label and f"dt {want['dt']:g}" in label
     finally:
         d.close()
+
+
+def test_history_sets_the_samples_a_tab_keeps():
+    d = Dashboard(args=dict(ARGS), history=4096)
+    try:
+        d.update()  # starts the session
+        assert d.session.buffer.max_samples == 4096
+    finally:
+        d.close()
+    assert Dashboard(args=dict(ARGS)).history == 2 ** 17

@@ -65,6 +65,7 @@ def test_headless_png_of_a_run_file_and_bad_files(tmp_path, capsys):
 @pytest.mark.parametrize("argv, words", [
     (["serve", "--port", "0"], "--port"),
     (["serve", "--max-sims", "0"], "--max-sims"),
+    (["serve", "--history", "100"], "--history"),
     (["screenshot", "--t-end", "-1", "--out", "x.png"], "--t-end"),
 ])
 def test_bad_command_lines_are_one_line_errors(argv, words, capsys):
