@@ -317,10 +317,7 @@ class SimWorker:
 
     def _take_sample(self):
         """Sample the current state (sample ``self._i``): the run's first sample."""
-        sim = self._sim
-        self._add_samples({"step": np.array([sim.step_count]),
-                           "positions": sim.positions[None], "velocities": sim.velocities[None],
-                           "n_collisions": np.array([sim.n_collisions])}, first=self._i)
+        self._add_samples(self._sim.current_sample(), first=self._i)
 
     def _add_samples(self, res, first):
         """Queue samples ``first, first + 1, ...`` from a ``step_sampled`` result."""

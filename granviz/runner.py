@@ -303,22 +303,10 @@ def run_to_file(params, t_end, out, *, position_every=1.5, sample_dt=0.3, flush_
     i_end = n_samples_for(t_end, dt_s)
     lz = float(params.box[2])
 
-    def sample(sim, writer, i):
-        z = sim.positions[:, 2]
-        v = sim.velocities
-        writer.add_sample(sim.step_count, i * dt_s,
-                          slab_density(z, lz, n_slabs=n_slabs, rule=slab_rule),
-                          kymograph(z[None, :], lz, n_bins=n_bins, rule=kymograph_rule)[0],
-                          -float(np.mean(v[:, 2])), sim.n_collisions)
-        if i % plan.position_every == 0:
-            writer.add_frame(sim.step_count, i * dt_s, sim.positions, v)
-        if callback is not None:
-            callback(sim, i)
-
     def sample_batch(res, writer, i0):
-        """Samples i0 + 1 ... of a ``step_sampled`` result: the same rows as
-        ``sample`` would write one by one (the density rules treat frames
-        independently; V-bar per row as there), computed per batch."""
+        """Write samples i0 + 1 ... of a ``step_sampled`` result (the density
+        rules treat frames independently, so a batch gives the rows one by
+        one would; V-bar row by row)."""
         pos, vel = res["positions"], res["velocities"]
         z = pos[:, :, 2]
         slab = slab_density(z, lz, n_slabs=n_slabs, rule=slab_rule)
@@ -353,7 +341,9 @@ def run_to_file(params, t_end, out, *, position_every=1.5, sample_dt=0.3, flush_
             kymograph_rule=kymograph_rule, wall_positions=sim.wall_positions,
             t_end=t_end, force=force)
         try:
-            sample(sim, writer, 0)
+            sample_batch(sim.current_sample(), writer, -1)
+            if callback is not None:
+                callback(sim, 0)
             writer.flush(sim.get_state(), time=0.0, step=sim.step_count)
         except BaseException:
             writer.close()
@@ -370,24 +360,23 @@ def run_to_file(params, t_end, out, *, position_every=1.5, sample_dt=0.3, flush_
             flushed_i = i
             chunk = 1
             while i < i_end and not flag.stop:
+                # chunks of samples in one compiled call each, about
+                # CHUNK_SECONDS long, ending on every flush point; one sample
+                # at a time for a callback, which sees every sample's state
+                k = 1 if callback is not None else min(
+                    chunk, i_end - i, plan.flush_every - i % plan.flush_every)
+                t0 = _time.perf_counter()
+                try:
+                    res = sim.step_sampled(k, m)
+                except HydroError as exc:  # the samples before it still go in
+                    sample_batch(exc.samples, writer, i)
+                    raise
+                sample_batch(res, writer, i)
+                i += k
                 if callback is not None:
-                    sim.step(m)
-                    i += 1
-                    sample(sim, writer, i)
-                else:
-                    # chunks of samples in one compiled call each, about
-                    # CHUNK_SECONDS long, ending on every flush point
-                    k = min(chunk, i_end - i, plan.flush_every - i % plan.flush_every)
-                    t0 = _time.perf_counter()
-                    try:
-                        res = sim.step_sampled(k, m)
-                    except HydroError as exc:  # the samples before it still go in
-                        sample_batch(exc.samples, writer, i)
-                        raise
-                    sample_batch(res, writer, i)
-                    i += k
-                    per = (_time.perf_counter() - t0) / k
-                    chunk = int(min(MAX_CHUNK, max(1, CHUNK_SECONDS / max(per, 1e-9))))
+                    callback(sim, i)
+                per = (_time.perf_counter() - t0) / k
+                chunk = int(min(MAX_CHUNK, max(1, CHUNK_SECONDS / max(per, 1e-9))))
                 now = _time.perf_counter()
                 if (i % plan.flush_every == 0 or i == i_end or flag.stop
                         or now - last_flush >= flush_seconds):

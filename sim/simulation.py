@@ -329,6 +329,12 @@ class Simulation:
             raise
         return self._samples_dict(k, every, step0, ncoll0, xz, v, ev)
 
+    def current_sample(self):
+        """The present state as a one-row :meth:`step_sampled` result."""
+        return {"step": np.array([self.step_count], dtype=np.int64),
+                "positions": self.positions[None], "velocities": self.velocities[None],
+                "n_collisions": np.array([self.n_collisions], dtype=np.int64)}
+
     @staticmethod
     def _samples_dict(k, every, step0, ncoll0, xz, v, ev):
         pos = np.zeros((k, xz.shape[1], 3))
