@@ -15,7 +15,7 @@ One module per job:
 - :mod:`app.buffer` -- the lock-protected hand-over between those threads
   and the tab;
 - :mod:`app.threads` -- the render and analysis threads' lower priority;
-- :mod:`app.browser`, :mod:`app.measure` -- headless Chromium helpers, and
+- :mod:`granviz.cli.browser`, :mod:`granviz.cli.dashboard_bench` -- headless Chromium helpers, and
   the measurement of update rate, simulation speed and slider latency.
 
 Data flow: :class:`sim.Simulation` -> worker thread -> buffer -> (render and

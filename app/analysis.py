@@ -4,16 +4,16 @@ The dashboard redoes the paper's analysis (Ichiki 1995, sec. 3; DESIGN.md
 "Diagnostics") on the samples taken since St' last changed, as they come in:
 
 - the slab-averaged power spectrum of the largest power of two of samples
-  available (at most the paper's 16384; :func:`granviz.spectra.slab_spectrum`);
+  available (at most the paper's 16384; :func:`granviz.analysis.spectra.slab_spectrum`);
 - V-bar, the mean downward speed over the same samples;
 - V_c, the speed of the density pattern, from the kymograph of the newest
-  :data:`VC_ROWS` samples (:func:`granviz.density.cluster_speed`), which
+  :data:`VC_ROWS` samples (:func:`granviz.analysis.density.cluster_speed`), which
   bounds the cost and lets V_c follow a change of St';
 - f_c = V_c / Lz, f_s = V-bar / 4 a and alpha fitted between them with the
-  segment error of :func:`granviz.spectra.alpha_with_error`, once the range
+  segment error of :func:`granviz.analysis.spectra.alpha_with_error`, once the range
   holds enough frequencies; until then a note says what is missing.
 
-Everything is delegated to :func:`granviz.spectra.analyze_series`; this
+Everything is delegated to :func:`granviz.analysis.spectra.analyze_series`; this
 module only picks the samples and turns failures into notes.
 """
 
@@ -63,11 +63,11 @@ def live_analysis(slab, kymo, v_bar, lz, dt_sample, slab_height=4.0, t0=None):
     -------
     dict
         ``n_used`` (samples in the spectrum, 0 if none), ``f_over_f0``, ``S``
-        (None without a spectrum), ``fit`` (:class:`granviz.spectra.AlphaFit`
+        (None without a spectrum), ``fit`` (:class:`granviz.analysis.spectra.AlphaFit`
         or None), ``alpha``, ``alpha_err``, ``V_c``, ``V_bar``,
         ``f_c_over_f0``, ``f_s_over_f0`` (NaN when unknown) and ``note``.
     """
-    from granviz.spectra import analyze_series
+    from granviz.analysis.spectra import analyze_series
 
     nan = float("nan")
     out = {"n_used": 0, "f_over_f0": None, "S": None, "fit": None, "alpha": nan,

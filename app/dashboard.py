@@ -596,7 +596,7 @@ class Dashboard:
 
     def save_run_file(self, path, force=False):
         """Save the live run to ``path`` on the server; returns True on success."""
-        from granviz.runfile import RunFileError
+        from granviz.runs.runfile import RunFileError
 
         if self.session is None:
             self._show_message("no simulation is running in this tab", "warning")
@@ -611,7 +611,7 @@ class Dashboard:
         return True
 
     def _download(self):
-        from granviz.runfile import RunFileError
+        from granviz.runs.runfile import RunFileError
 
         if self.session is None:
             self._show_message("no simulation is running in this tab", "warning")
@@ -653,7 +653,7 @@ class Dashboard:
         bool
             True if the replay started.
         """
-        from granviz.runfile import RunFileError, open_run
+        from granviz.runs.runfile import RunFileError, open_run
 
         label = label or path
         if not path:

@@ -1,6 +1,6 @@
 """The render thread of one dashboard session.
 
-A :class:`granviz.render.ParticleRenderer` owns one PyVista plotter and its
+A :class:`granviz.render.particles.ParticleRenderer` owns one PyVista plotter and its
 OpenGL context, which belong to the thread that created them. Each session
 therefore gets one :class:`RenderWorker` thread that creates the renderer,
 renders every frame and closes it; no other thread touches it.
@@ -170,7 +170,7 @@ class RenderWorker:
                             if renderer is not None:
                                 renderer.close()
                                 renderer = None
-                            from granviz.render import ParticleRenderer
+                            from granviz.render.particles import ParticleRenderer
                             renderer = ParticleRenderer(box, window_size=self.window_size,
                                                         color_by=color_by)
                         img = renderer.render(pos, vel, wall if len(wall) else None)

@@ -196,7 +196,7 @@ class DashboardSession:
 def write_run_file(path, data, force=False):
     """Write a :class:`app.worker.SaveData` as a granviz run file (H5MD).
 
-    The file has the layout of :func:`granviz.runner.run_to_file` and
+    The file has the layout of :func:`granviz.runs.runner.run_to_file` and
     continues with ``granviz run --resume PATH`` when it holds the run from
     t = 0 (no rows dropped by the dashboard's history cap). Its parameters
     carry the St' in effect at the save; a St' changed during the run is
@@ -216,10 +216,10 @@ def write_run_file(path, data, force=False):
 
     Raises
     ------
-    granviz.runfile.RunFileError
+    granviz.runs.runfile.RunFileError
         The file exists (without ``force``) or cannot be created.
     """
-    from granviz.runfile import RunWriter
+    from granviz.runs.runfile import RunWriter
 
     s, f = data.samples, data.frames
     w = RunWriter.create(path, data.params, sample_every=data.sample_every,

@@ -6,7 +6,7 @@ and publishes into a :class:`app.buffer.SnapshotBuffer`. It never touches
 Bokeh or Panel objects.
 
 Loop order, per chunk of samples (the same grid as
-:func:`granviz.runner.run_to_file`, so a saved run continues with
+:func:`granviz.runs.runner.run_to_file`, so a saved run continues with
 ``granviz run --resume``)::
 
     apply queued commands (St', pause, restart, speed limit, save request)
@@ -24,7 +24,7 @@ The chunk is one call that holds the GIL only on the way in and out
 (:mod:`sim.stepper`), no Python runs per sample, and the bookkeeping runs
 on the recorder thread (at the presentation threads' lower priority): the
 simulation thread spends its time stepping. Measured with
-``python -m app.measure --seconds 6 --rounds 8`` (N = 30, 2 cores shared
+``python -m granviz.cli.dashboard_bench --seconds 6 --rounds 8`` (N = 30, 2 cores shared
 with the browser, the same steps replayed stand-alone): the simulation in
 the dashboard runs at a median 0.88 of a bare step loop's speed with
 ``--hydro sd`` and 0.85 with ``--hydro auto`` (before this design: 0.59-0.75
@@ -282,7 +282,7 @@ class SimWorker:
                 self._on_exit()
 
     def _start_run(self, params):
-        from granviz.runner import sampling_plan
+        from granviz.runs.runner import sampling_plan
         from sim import Simulation
 
         self._generation += 1
@@ -338,7 +338,7 @@ class SimWorker:
     @staticmethod
     def _rows(pending, pending_frames, lz):
         """History rows of raw samples and frames (runs on the recorder)."""
-        from granviz.density import kymograph, slab_density
+        from granviz.analysis.density import kymograph, slab_density
 
         samples = frames = None
         if pending:

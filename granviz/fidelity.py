@@ -1,7 +1,7 @@
 """``auto`` fidelity: the cheapest measured settings that meet an accuracy on V-bar.
 
 The table this module reads is chart 1 of ``granviz bench --out DIR``
-(:mod:`granviz.bench_charts`): for each measured setting of the simulation
+(:mod:`granviz.bench.charts`): for each measured setting of the simulation
 (hydrodynamic level, Ewald tolerance, fast-path table spacing, lubrication
 cut-off, interval between hydrodynamic updates, time step) its cost and its
 error on V-bar in paper run (b) (N = 30, 6 x 2 x 80, St' = 10), against the

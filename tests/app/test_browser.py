@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 
-from app.browser import (DEEP_JS, IMG_READY_JS, IMG_SRC_JS, chromium_available, deep_text_js,
+from granviz.cli.browser import (DEEP_JS, IMG_READY_JS, IMG_SRC_JS, chromium_available, deep_text_js,
                          free_port, launch_browser, start_server, status, stop_server)
 
 pytestmark = [

@@ -1,10 +1,10 @@
-"""The stand-alone side of ``python -m app.measure``: replaying a window's steps."""
+"""The stand-alone side of ``python -m granviz.cli.dashboard_bench``: replaying a window's steps."""
 
 import numpy as np
 import pytest
 
-from app.measure import replay_rate, standalone_rate
-from granviz.runner import run_to_file
+from granviz.cli.dashboard_bench import replay_rate, standalone_rate
+from granviz.runs.runner import run_to_file
 from sim import SimParams, Simulation
 
 

@@ -5,7 +5,7 @@ import pytest
 from PIL import Image
 
 from granviz.cli import main
-from granviz.runner import run_to_file
+from granviz.runs.runner import run_to_file
 from sim import SimParams
 
 
@@ -18,7 +18,7 @@ def colourful(img, spread=40):
 
 
 def check_three_panels(img):
-    """Pixel statistics of granviz.figures.three_panel_figure (width ratios 2.3 : 1 : 2.3)."""
+    """Pixel statistics of granviz.render.figures.three_panel_figure (width ratios 2.3 : 1 : 2.3)."""
     h, w, _ = img.shape
     assert (w, h) == (1280, 800)
     assert img.std() > 20  # not blank

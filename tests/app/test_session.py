@@ -96,8 +96,8 @@ def test_bad_parameters_show_an_error_and_a_restart_recovers():
 def test_saved_run_is_the_standalone_run_and_resumes(tmp_path):
     """A run saved from the dashboard equals ``run_to_file`` of the same
     parameters to the same time (bitwise) and continues with ``--resume``."""
-    from granviz.runfile import open_run
-    from granviz.runner import run_to_file
+    from granviz.runs.runfile import open_run
+    from granviz.runs.runner import run_to_file
 
     params = SimParams(st=10.0, n=12, hydro="rpy", seed=5)
     s = DashboardSession(params, window_size=(64, 160)).start()

@@ -13,7 +13,8 @@ import math
 import numpy as np
 import pytest
 
-from granviz import bench_charts, fidelity
+from granviz import fidelity
+from granviz.bench import charts as bench_charts
 
 CHARTS = ("accuracy_cost", "time_step", "scaling", "peers")
 

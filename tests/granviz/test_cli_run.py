@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from granviz import cli
-from granviz.density import kymograph, slab_density
-from granviz.runfile import open_run
-from granviz.runner import run_to_file, sampling_plan
+from granviz.analysis.density import kymograph, slab_density
+from granviz.runs.runfile import open_run
+from granviz.runs.runner import run_to_file, sampling_plan
 from sim import SimParams, Simulation
 
 # The `granviz` console script, run by this interpreter. (``python -m granviz.cli``
@@ -119,7 +119,7 @@ def test_sigkill_mid_run_then_resume_is_bitwise_the_uninterrupted_run(tmp_path):
     try:
         _wait_for_checkpoint(out, proc, 3.0)  # at least one flush of the run proper
         _wait_for_flushes(out, proc, 4)
-        # any moment will do, even inside a flush (two-phase commit, granviz.runfile)
+        # any moment will do, even inside a flush (two-phase commit, granviz.runs.runfile)
         time.sleep(0.05)
         proc.send_signal(signal.SIGKILL)
         proc.communicate(timeout=30)

@@ -1,4 +1,4 @@
-"""Tests of granviz.density: slab densities, kymographs, V-bar and V_c."""
+"""Tests of granviz.analysis.density: slab densities, kymographs, V-bar and V_c."""
 
 import math
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy import integrate
 
-from granviz.density import (cap_fraction_below, cluster_speed, cluster_speed_detail,
+from granviz.analysis.density import (cap_fraction_below, cluster_speed, cluster_speed_detail,
                              kymograph, mean_settling_speed, slab_density)
 
 LZ = 80.0

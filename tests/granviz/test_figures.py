@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from matplotlib.figure import Figure
 
-from granviz.figures import (
+from granviz.render.figures import (
     fig1_kymographs,
     fig2_spectra,
     fig_to_png_bytes,
@@ -228,7 +228,7 @@ def test_png_data_uri_round_trip():
 
 
 def test_spectrum_accepts_fit_object_with_attributes():
-    # granviz.spectra.AlphaFit exposes the fit as attributes (and fit["alpha"])
+    # granviz.analysis.spectra.AlphaFit exposes the fit as attributes (and fit["alpha"])
     from types import SimpleNamespace
     f, s = power_law(256)
     ax = plot_spectrum(f, s, fit=SimpleNamespace(**FIT))

@@ -10,7 +10,7 @@ import threading
 import numpy as np
 import pytest
 
-from granviz.render import (
+from granviz.render.particles import (
     ParticleRenderer,
     local_density,
     render_particles_image,

@@ -15,15 +15,15 @@ import numpy as np
 import pytest
 
 from granviz import cli
-from granviz.report import table2_markdown, table2_rows
-from granviz.density import cluster_speed
-from granviz.reproduce import (DEFAULT_T_END, DT_SAMPLE, KYMO_T_MAX, N_LAST, PAPER_TABLE2,
+from granviz.paper.report import table2_markdown, table2_rows
+from granviz.analysis.density import cluster_speed
+from granviz.paper.reproduce import (DEFAULT_T_END, DT_SAMPLE, KYMO_T_MAX, N_LAST, PAPER_TABLE2,
                                QUANTITIES, TRANSIENT_ALLOWANCE, compare_with_paper,
                                default_t_end, display_command, ensure_run, plan_runs, reproduce,
                                run_all, smooth_kymograph, transient_time)
-from granviz.spectra import analyze_series
-from granviz.runfile import RunFile
-from granviz.runner import run_to_file
+from granviz.analysis.spectra import analyze_series
+from granviz.runs.runfile import RunFile
+from granviz.runs.runner import run_to_file
 from sim import SimParams
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

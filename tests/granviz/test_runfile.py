@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import granviz
-from granviz.runfile import (CHUNK_BYTES, SCHEMA, SCHEMA_VERSION, RunFile, RunFileError,
+from granviz.runs.runfile import (CHUNK_BYTES, SCHEMA, SCHEMA_VERSION, RunFile, RunFileError,
                              RunWriter, mdanalysis_universe, open_run)
 from sim import SimParams
 
@@ -176,7 +176,7 @@ def test_sigkill_keeps_everything_up_to_the_last_flush(tmp_path):
     code = textwrap.dedent(f"""
         import os, signal, numpy as np
         from sim import SimParams
-        from granviz.runfile import RunWriter
+        from granviz.runs.runfile import RunWriter
         w = RunWriter.create({str(path)!r}, SimParams(n=3, hydro="none"),
                              sample_every=6, dt_sample=0.3, position_every=2)
         for i in range(40):
@@ -202,7 +202,7 @@ def test_kill_between_the_two_phases_of_a_flush_keeps_the_previous_flush(tmp_pat
     code = textwrap.dedent(f"""
         import os, signal, numpy as np
         from sim import SimParams
-        from granviz.runfile import RunWriter
+        from granviz.runs.runfile import RunWriter
         w = RunWriter.create({str(path)!r}, SimParams(n=3, hydro="none"),
                              sample_every=6, dt_sample=0.3, position_every=1)
         for i in range(12):

@@ -1,4 +1,4 @@
-"""Tests of granviz.spectra: windows, slab spectra, alpha and its error."""
+"""Tests of granviz.analysis.spectra: windows, slab spectra, alpha and its error."""
 
 import math
 
@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from granviz.density import kymograph, slab_density
-from granviz.spectra import (AlphaFit, alpha_with_error, analyze_series, fit_alpha,
+from granviz.analysis.density import kymograph, slab_density
+from granviz.analysis.spectra import (AlphaFit, alpha_with_error, analyze_series, fit_alpha,
                              slab_spectrum, triangular_window, window)
 
 DT = 0.3

@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 from granviz import cli
-from granviz.runfile import RunFile
-from granviz.sweep import (phase_diagram_figure, run_sweep, summarize_sweep,
+from granviz.runs.runfile import RunFile
+from granviz.studies.sweep import (phase_diagram_figure, run_sweep, summarize_sweep,
                            summary_markdown, sweep_specs)
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

@@ -14,7 +14,7 @@ from __future__ import annotations
 import json
 import sys
 
-from .cli import CommandError
+from granviz.cli.args import CommandError
 
 HELP = "benchmarks: speed of the core, speed against accuracy"
 
@@ -37,7 +37,7 @@ def add_arguments(p):
 def _core(args):
     from sim import SimParams
 
-    from . import bench_core as bc
+    from granviz.bench import core as bc
 
     reps = 2 if args.quick else max(1, args.repeats)
     steps = 100 if args.quick else 400
@@ -100,7 +100,7 @@ def main(args):
     if not args.out:
         raise CommandError("'granviz bench charts' needs --out DIR")
     try:
-        from .bench_charts import run_charts
+        from granviz.bench.charts import run_charts
     except ImportError as exc:  # pragma: no cover - until the charts module exists
         raise CommandError(f"the speed-accuracy charts are not available: {exc}") from None
     return run_charts(args.out, quick=args.quick, repeats=args.repeats)

@@ -1,19 +1,14 @@
 """PNG pictures of a run's three panels: kymograph, particles, spectrum.
 
-Two ways, for the ``granviz screenshot`` command:
-
-- headless (:func:`three_panel_png`): matplotlib (Agg) and PyVista
-  off-screen, no browser and no display, e.g. on a cluster node. The run is
-  a run file, or a new simulation to ``t_end`` (:func:`simulate`);
-- in a browser (:func:`browser_screenshot`): serves the live dashboard
-  (``granviz serve`` in a subprocess), loads it in headless Chromium
-  through Playwright and takes a screenshot of the page once the simulated
-  time has passed ``t_end``. This path imports :mod:`app`, the dashboard
-  package, which sits above this one; nothing else here does.
+Headless (:func:`three_panel_png`): matplotlib (Agg) and PyVista off-screen,
+no browser and no display, e.g. on a cluster node. The run is a run file, or
+a new simulation to ``t_end`` (:func:`simulate`). The screenshot of the
+served dashboard in a browser is :func:`granviz.cli.browser.browser_screenshot`
+(the command line's layer, above the dashboard).
 
 The headless spectrum is the one the dashboard shows: the slab-averaged
 spectrum of the largest power of two of samples (at most 16384), with
-alpha fitted between f_c and f_s (:func:`granviz.spectra.analyze_series`).
+alpha fitted between f_c and f_s (:func:`granviz.analysis.spectra.analyze_series`).
 """
 
 from __future__ import annotations
@@ -24,8 +19,7 @@ import tempfile
 
 import numpy as np
 
-__all__ = ["simulate", "spectrum_of_run", "three_panel_figure_of_run", "three_panel_png",
-           "browser_screenshot"]
+__all__ = ["simulate", "spectrum_of_run", "three_panel_figure_of_run", "three_panel_png"]
 
 MIN_SAMPLES = 256
 MAX_SAMPLES = 16384
@@ -38,7 +32,7 @@ def simulate(params, t_end, out=None, progress=True):
     ``out`` None writes into a new temporary directory (the caller removes
     it, see :func:`three_panel_png`).
     """
-    from .runner import run_to_file
+    from granviz.runs.runner import run_to_file
 
     if out is None:
         out = os.path.join(tempfile.mkdtemp(prefix="granviz-shot-"), "run.h5")
@@ -69,10 +63,10 @@ def spectrum_of_run(slab, kymo, v_bar, lz, dt_sample, slab_height):
     Returns
     -------
     dict or None
-        The :func:`granviz.spectra.analyze_series` result (``f_over_f0``,
+        The :func:`granviz.analysis.spectra.analyze_series` result (``f_over_f0``,
         ``S``, ``fit``, ``f_c_over_f0``, ``f_s_over_f0``, ``alpha``, ...).
     """
-    from .spectra import analyze_series
+    from granviz.analysis.spectra import analyze_series
 
     n = len(slab)
     if n < MIN_SAMPLES:
@@ -105,12 +99,12 @@ def three_panel_figure_of_run(path, t_end=None, color_by="speed"):
 
     Raises
     ------
-    granviz.runfile.RunFileError
+    granviz.runs.runfile.RunFileError
         A bad file, or one with no sample or frame before ``t_end``.
     """
-    from .figures import three_panel_figure
-    from .render import ParticleRenderer
-    from .runfile import RunFileError, open_run
+    from granviz.render.figures import three_panel_figure
+    from granviz.render.particles import ParticleRenderer
+    from granviz.runs.runfile import RunFileError, open_run
 
     with open_run(path) as rf:
         ns, nf = _upto(rf, t_end)
@@ -168,7 +162,7 @@ def three_panel_png(out, *, params=None, run=None, t_end=None, color_by="speed",
     str
         ``out``.
     """
-    from .figures import save_png
+    from granviz.render.figures import save_png
 
     if (params is None) == (run is None):
         raise ValueError("give exactly one of params (a new run) and run (a run file)")
@@ -185,91 +179,4 @@ def three_panel_png(out, *, params=None, run=None, t_end=None, color_by="speed",
         if tmp is not None:
             import shutil
             shutil.rmtree(tmp, ignore_errors=True)
-    return os.fspath(out)
-
-
-def browser_screenshot(out, *, query=None, t_end=None, run=None, width=1280, height=800,
-                       timeout=600.0, settle=1.5, max_sims=1):
-    """Screenshot of the served dashboard in headless Chromium.
-
-    Parameters
-    ----------
-    out : str or os.PathLike
-        PNG to write.
-    query : dict, optional
-        URL arguments of the dashboard (``preset``, ``hydro``, ``st``, ...).
-    t_end : float, optional
-        Live run: wait until the simulated time shown passes ``t_end``
-        (default 300 a/U0). Replay: the replay time.
-    run : str, optional
-        Replay this run file instead of a live run.
-    width, height : int
-        Viewport, px.
-    timeout : float
-        Most seconds to wait for ``t_end``.
-    settle : float
-        Seconds to wait after that, so that the slower panels (spectrum
-        every 1.5 s) catch up.
-    max_sims : int
-        Slots of the temporary server.
-
-    Returns
-    -------
-    str
-        ``out``.
-
-    Raises
-    ------
-    RuntimeError
-        Chromium is missing, the server does not start, or ``t_end`` is
-        not reached within ``timeout``.
-    """
-    import time
-    import urllib.parse
-
-    from app.browser import (DEEP_JS, IMG_READY_JS, chromium_available, deep_text_js,
-                             free_port, launch_browser, start_server, stop_server)
-    from playwright.sync_api import sync_playwright
-
-    if not chromium_available():
-        raise RuntimeError("no Chromium found for --browser (install Debian's chromium, "
-                           "or set GRANVIZ_CHROMIUM)")
-    q = dict(query or {})
-    run_dir = None
-    if run is not None:
-        run_dir, q["run"] = os.path.split(os.path.abspath(os.fspath(run)))
-        if t_end is not None:
-            q["replay_t"] = t_end
-    elif t_end is None:
-        t_end = 300.0
-    url_q = urllib.parse.urlencode({k: v for k, v in q.items() if v is not None})
-    port = free_port()
-    srv = start_server(port, max_sims=max_sims, run_dir=run_dir)
-    try:
-        with sync_playwright() as pw:
-            browser = launch_browser(pw)
-            page = browser.new_page(viewport={"width": int(width), "height": int(height)})
-            page.add_init_script(DEEP_JS)
-            page.goto(f"http://127.0.0.1:{port}/?{url_q}")
-            ms = int(timeout * 1000)
-            if run is not None:
-                page.wait_for_function(f"{deep_text_js('.gv-status')} == 'replay'",
-                                       timeout=ms)
-            else:
-                page.wait_for_function(
-                    f"parseFloat({deep_text_js('.gv-time')}) >= {float(t_end)}", timeout=ms,
-                    polling=200)
-            # the first particle image comes from a render thread that
-            # starts its OpenGL context first: wait for it as well
-            page.wait_for_function(IMG_READY_JS, timeout=ms, polling=200)
-            time.sleep(settle)
-            page.screenshot(path=os.fspath(out))
-            browser.close()
-    except Exception as exc:
-        if type(exc).__name__ == "TimeoutError":
-            raise RuntimeError(f"the dashboard did not reach t = {t_end} within "
-                               f"{timeout:g} s") from None
-        raise
-    finally:
-        stop_server(srv)
     return os.fspath(out)

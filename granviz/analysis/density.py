@@ -453,7 +453,7 @@ def cluster_speed(kymo, dz, dt_sample, max_lag=None, **kwargs):
 def smooth_kymograph(kymo, dz, vc_bin):
     """The kymograph as V_c sees it: a periodic moving sum over ``vc_bin`` along z.
 
-    Applied by :func:`granviz.spectra.analyze_series` before measuring V_c: ``width = max(1, round(vc_bin / dz))`` neighbouring
+    Applied by :func:`granviz.analysis.spectra.analyze_series` before measuring V_c: ``width = max(1, round(vc_bin / dz))`` neighbouring
     bins are summed (periodic along z), which keeps the fine grid so the
     correlation peak is still located to a fraction of a bin.  With
     ``width == 1`` the input is returned unchanged.

@@ -18,7 +18,7 @@ anyway), with medians over repeats. Each chart is a PNG and a JSON file in
    numpy twin and of pystokes, same configuration and accuracy, as ratios.
 
 How chart 1 measures (DESIGN.md, "Diagnostics"; the same paired-window idea
-as :func:`granviz.bench_core.dt_convergence_paired`): independent runs
+as :func:`granviz.bench.core.dt_convergence_paired`): independent runs
 cannot resolve a 1 % change of V-bar (its scatter between seeds is ~4 % over
 3000 a/U0). A reference trajectory (:data:`REFERENCE`) provides states; from
 each state every setting runs a window of ``settle`` + ``measure`` a/U0 and
@@ -45,7 +45,7 @@ import numpy as np
 
 from sim import SimParams, Simulation
 
-from .fidelity import KNOBS, cheapest_row
+from granviz.fidelity import KNOBS, cheapest_row
 
 __all__ = ["run_charts", "candidate_settings", "chart_accuracy_cost", "chart_time_step",
            "chart_scaling", "chart_peers", "pareto_front", "REFERENCE", "COST_DT",
@@ -126,7 +126,7 @@ def _new_figure(figsize):
 
 
 def _save(fig, path):
-    from .figures import save_png
+    from granviz.render.figures import save_png
     return save_png(fig, path)
 
 
@@ -316,7 +316,7 @@ def candidate_settings(quick=False):
         add("hydro_every", hydro_every=k)
     for m in (0.02, 0.05, 0.1, 0.2, 0.5):
         add("hydro_move", hydro_every=never, hydro_move=m)
-    # time steps that divide the 0.3 sampling interval (granviz.runner needs it)
+    # time steps that divide the 0.3 sampling interval (granviz.runs.runner needs it)
     for dt in (0.025, 0.05, 0.1, 0.15, 0.3):
         add("dt", dt=dt)
     for r in (5.0, 6.0, 8.0, 10.0):
@@ -400,7 +400,7 @@ def _table_setup_seconds(box, tol, spacing):
 
 def _long_run(params, t_skip, n_samples):
     """Slab series, heights and z-velocities of one run sampled every 0.3 a/U0."""
-    from .density import slab_density
+    from granviz.analysis.density import slab_density
 
     s = Simulation(params)
     s.run(t_skip)
@@ -419,7 +419,7 @@ def _long_run(params, t_skip, n_samples):
 
 def _alpha_runs(rows, labels, seeds, t_skip, n_samples):
     """alpha and long-run V-bar (mean +- SE over 10 blocks) of some settings."""
-    from .spectra import analyze_series
+    from granviz.analysis.spectra import analyze_series
 
     out = {}
     for lab in labels:

@@ -5,6 +5,8 @@
   ``/granviz/status`` route;
 - :func:`launch_browser`: Debian's Chromium through Playwright's sync API,
   with flags that keep it from calling home;
+- :func:`browser_screenshot`: a PNG of the served dashboard (``granviz
+  screenshot --browser``);
 - :data:`DEEP_JS`, :func:`deep_text_js`: find elements inside the open
   shadow roots Panel renders its components into.
 """
@@ -21,7 +23,7 @@ import urllib.request
 
 __all__ = ["CHROMIUM", "CHROMIUM_ARGS", "DEEP_JS", "IMG_SRC_JS", "IMG_READY_JS", "free_port",
            "start_server", "stop_server", "status", "launch_browser", "deep_text_js",
-           "chromium_available"]
+           "chromium_available", "browser_screenshot"]
 
 #: Debian's Chromium; GRANVIZ_CHROMIUM overrides.
 CHROMIUM = os.environ.get("GRANVIZ_CHROMIUM", "/usr/bin/chromium")
@@ -133,3 +135,88 @@ IMG_READY_JS = ("(() => { const i = window.__gvDeep('.gv-particles', 'img'); "
 #: JS expression: the src of the particle image, or null.
 IMG_SRC_JS = ("(() => { const i = window.__gvDeep('.gv-particles', 'img'); "
               "return i ? i.getAttribute('src') : null; })()")
+
+
+def browser_screenshot(out, *, query=None, t_end=None, run=None, width=1280, height=800,
+                       timeout=600.0, settle=1.5, max_sims=1):
+    """Screenshot of the served dashboard in headless Chromium.
+
+    Parameters
+    ----------
+    out : str or os.PathLike
+        PNG to write.
+    query : dict, optional
+        URL arguments of the dashboard (``preset``, ``hydro``, ``st``, ...).
+    t_end : float, optional
+        Live run: wait until the simulated time shown passes ``t_end``
+        (default 300 a/U0). Replay: the replay time.
+    run : str, optional
+        Replay this run file instead of a live run.
+    width, height : int
+        Viewport, px.
+    timeout : float
+        Most seconds to wait for ``t_end``.
+    settle : float
+        Seconds to wait after that, so that the slower panels (spectrum
+        every 1.5 s) catch up.
+    max_sims : int
+        Slots of the temporary server.
+
+    Returns
+    -------
+    str
+        ``out``.
+
+    Raises
+    ------
+    RuntimeError
+        Chromium is missing, the server does not start, or ``t_end`` is
+        not reached within ``timeout``.
+    """
+    import time
+    import urllib.parse
+
+    from playwright.sync_api import sync_playwright
+
+    if not chromium_available():
+        raise RuntimeError("no Chromium found for --browser (install Debian's chromium, "
+                           "or set GRANVIZ_CHROMIUM)")
+    q = dict(query or {})
+    run_dir = None
+    if run is not None:
+        run_dir, q["run"] = os.path.split(os.path.abspath(os.fspath(run)))
+        if t_end is not None:
+            q["replay_t"] = t_end
+    elif t_end is None:
+        t_end = 300.0
+    url_q = urllib.parse.urlencode({k: v for k, v in q.items() if v is not None})
+    port = free_port()
+    srv = start_server(port, max_sims=max_sims, run_dir=run_dir)
+    try:
+        with sync_playwright() as pw:
+            browser = launch_browser(pw)
+            page = browser.new_page(viewport={"width": int(width), "height": int(height)})
+            page.add_init_script(DEEP_JS)
+            page.goto(f"http://127.0.0.1:{port}/?{url_q}")
+            ms = int(timeout * 1000)
+            if run is not None:
+                page.wait_for_function(f"{deep_text_js('.gv-status')} == 'replay'",
+                                       timeout=ms)
+            else:
+                page.wait_for_function(
+                    f"parseFloat({deep_text_js('.gv-time')}) >= {float(t_end)}", timeout=ms,
+                    polling=200)
+            # the first particle image comes from a render thread that
+            # starts its OpenGL context first: wait for it as well
+            page.wait_for_function(IMG_READY_JS, timeout=ms, polling=200)
+            time.sleep(settle)
+            page.screenshot(path=os.fspath(out))
+            browser.close()
+    except Exception as exc:
+        if type(exc).__name__ == "TimeoutError":
+            raise RuntimeError(f"the dashboard did not reach t = {t_end} within "
+                               f"{timeout:g} s") from None
+        raise
+    finally:
+        stop_server(srv)
+    return os.fspath(out)

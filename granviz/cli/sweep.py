@@ -2,7 +2,7 @@
 
 Each (St', N, seed) is one task and one run file in ``--out``; finished
 files are skipped, partial ones resumed, lost workers' tasks retried (see
-:mod:`granviz.sweep`). Writes ``summary.json``, ``summary.md`` and
+:mod:`granviz.studies.sweep`). Writes ``summary.json``, ``summary.md`` and
 ``phase_diagram.png`` to ``--out``.
 """
 
@@ -10,47 +10,24 @@ from __future__ import annotations
 
 import math
 
-from .cli import CommandError
+from granviz.cli.args import CommandError, positive_int, st_value
 
 HELP = "run a St' x N grid on Dask distributed"
 
 
-def _st(text):
-    import argparse
-    try:
-        x = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r} (use 'inf' for St' = inf)") \
-            from None
-    if math.isnan(x) or x < 0:
-        raise argparse.ArgumentTypeError(f"St' must be >= 0 (or inf), got {text!r}")
-    return x
-
-
-def _n(text):
-    import argparse
-    try:
-        x = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if x < 1:
-        raise argparse.ArgumentTypeError(f"N must be >= 1, got {text!r}")
-    return x
-
-
 def add_arguments(p):
-    from .reproduce import DEFAULT_T_END
-    p.add_argument("--st", type=_st, nargs="+", required=True, metavar="ST",
+    from granviz.paper.reproduce import DEFAULT_T_END
+    p.add_argument("--st", type=st_value, nargs="+", required=True, metavar="ST",
                    help="effective Stokes numbers St' of the grid (e.g. 0 1 10 100; inf allowed)")
-    p.add_argument("--n", type=_n, nargs="+", required=True, metavar="N",
+    p.add_argument("--n", type=positive_int, nargs="+", required=True, metavar="N",
                    help="numbers of spheres in the 6 x 2 x 80 cell (e.g. 15 30 45)")
-    p.add_argument("--seeds", type=_n, default=3, metavar="K", help="seeds per point (default 3)")
+    p.add_argument("--seeds", type=positive_int, default=3, metavar="K", help="seeds per point (default 3)")
     p.add_argument("--out", required=True, metavar="DIR",
                    help="directory for run files and summary (shared by all workers)")
     p.add_argument("--scheduler", metavar="tcp://HOST:PORT", default=None,
                    help="address of a running Dask scheduler (default: start a LocalCluster "
                         "of one single-threaded worker process per core)")
-    p.add_argument("--workers", type=_n, default=None, metavar="W",
+    p.add_argument("--workers", type=positive_int, default=None, metavar="W",
                    help="workers of the default LocalCluster (default: number of cores)")
     p.add_argument("--t-end", type=float, default=None, metavar="T",
                    help=f"run length in a/U0 (default {DEFAULT_T_END:g}, as reproduce)")
@@ -65,8 +42,8 @@ def add_arguments(p):
 
 
 def main(args):
-    from .runfile import RunFileError
-    from .sweep import run_sweep, summary_markdown
+    from granviz.runs.runfile import RunFileError
+    from granviz.studies.sweep import run_sweep, summary_markdown
 
     if args.scheduler is not None and args.workers is not None:
         raise CommandError("--workers sizes the LocalCluster; it makes no sense with --scheduler")

@@ -1,6 +1,6 @@
 """The ``granviz`` command: one sub-command per module.
 
-Each sub-command lives in its own module ``granviz.cmd_<name>`` that defines
+Each sub-command lives in its own module ``granviz.cli.<name>`` that defines
 ``HELP`` (one line), ``add_arguments(parser)`` and ``main(args) -> int``.
 Modules are imported only when their command runs, so ``granviz --help``
 stays fast and a broken optional dependency only breaks its own command.
@@ -13,6 +13,10 @@ import importlib
 import os
 import sys
 
+from granviz.cli.args import CommandError
+
+__all__ = ["main", "build_parser", "CommandError", "COMMANDS"]
+
 COMMANDS = {
     "run": "run one simulation and write an HDF5 (H5MD) run file",
     "analyze": "print V_c, V-bar, f_c/f0, f_s/f0 and alpha of a run file",
@@ -24,10 +28,6 @@ COMMANDS = {
 }
 
 
-class CommandError(Exception):
-    """An error a sub-command reports as one line, with exit status 2."""
-
-
 def build_parser(only=None):
     parser = argparse.ArgumentParser(
         prog="granviz",
@@ -36,7 +36,7 @@ def build_parser(only=None):
     for name, help_ in COMMANDS.items():
         p = sub.add_parser(name, help=help_, description=help_)
         if only is None or name == only:
-            mod = importlib.import_module(f"granviz.cmd_{name}")
+            mod = importlib.import_module(f"granviz.cli.{name}")
             mod.add_arguments(p)
             p.set_defaults(_module=mod)
     return parser

@@ -4,7 +4,7 @@ The report is one HTML file: inline CSS, images as ``data:`` URIs, no
 scripts, fonts or links to anything outside the file, so it opens offline
 and can be mailed around.  It shows the Fig. 1 and Fig. 2 analogues and
 Table II side by side with the paper's numbers (the table dict of
-:func:`granviz.reproduce.build_table2`).
+:func:`granviz.paper.reproduce.build_table2`).
 """
 
 from __future__ import annotations
@@ -57,7 +57,7 @@ def table2_rows(table):
         ``run``, ``quantity`` (display name), ``paper``, ``ours``,
         ``difference`` (ours - paper), ``relative`` (percent), ``n_sigma``,
         ``z (one run)``: formatted strings (see
-        :func:`granviz.reproduce.compare_with_paper`).
+        :func:`granviz.paper.reproduce.compare_with_paper`).
     """
     rows = []
     for label, comp in table.get("comparison", {}).items():
@@ -108,7 +108,7 @@ def _vc_scales(table):
 
 
 def _sensitivity_rows(table):
-    """Other analysis choices on the same data (:func:`granviz.reproduce.summarize_runs`)."""
+    """Other analysis choices on the same data (:func:`granviz.paper.reproduce.summarize_runs`)."""
     rows = []
     smooth, fine = _vc_scales(table)
     for label, r in table.get("runs", {}).items():
@@ -208,7 +208,7 @@ def variants_markdown(tables, labels=("b", "c", "d"), quantities=_QUANTITIES):
     Parameters
     ----------
     tables : dict
-        ``name -> table`` (from :func:`granviz.reproduce.build_table2` or a
+        ``name -> table`` (from :func:`granviz.paper.reproduce.build_table2` or a
         loaded table2.json); the name heads its column.
     labels : sequence of str
         Runs to show.
@@ -220,7 +220,7 @@ def variants_markdown(tables, labels=("b", "c", "d"), quantities=_QUANTITIES):
     str
         A Markdown table: run, quantity, paper, then mean +- error per variant.
     """
-    from .reproduce import PAPER_ALPHA_ERR, PAPER_TABLE2
+    from granviz.paper.reproduce import PAPER_ALPHA_ERR, PAPER_TABLE2
     names = list(tables)
     cols = ["run", "quantity", "paper"] + names
     rows = []
@@ -271,7 +271,7 @@ def report_html(table, figures=None, commands=None, title=None):
     Parameters
     ----------
     table : dict
-        As returned by :func:`granviz.reproduce.build_table2`.
+        As returned by :func:`granviz.paper.reproduce.build_table2`.
     figures : dict, optional
         ``"fig1"``, ``"fig2"``: PNG bytes, embedded as data URIs.
     commands : list of str, optional
@@ -282,7 +282,7 @@ def report_html(table, figures=None, commands=None, title=None):
     -------
     str
     """
-    from .figures import png_to_data_uri
+    from granviz.render.figures import png_to_data_uri
 
     e = html.escape
     figures = figures or {}

@@ -1,6 +1,6 @@
 """Measure the live dashboard: update rate, simulation speed, slider latency.
 
-``python -m app.measure [--hydro sd] [--n 30] [--seconds 10]`` starts
+``python -m granviz.cli.dashboard_bench [--hydro sd] [--n 30] [--seconds 10]`` starts
 ``granviz serve`` in a subprocess on a free port, opens the dashboard in
 headless Chromium (Playwright) and reports
 
@@ -16,7 +16,7 @@ headless Chromium (Playwright) and reports
 - **slider latency**: from a key press on the St' slider to the new St'
   readout on the page, and to the next particle image after it.
 
-The browser helpers live in :mod:`app.browser`.
+The browser helpers live in :mod:`granviz.cli.browser`.
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ import sys
 import tempfile
 import time
 
-from .browser import (DEEP_JS, IMG_SRC_JS, deep_text_js, free_port, launch_browser,
+from granviz.cli.browser import (DEEP_JS, IMG_SRC_JS, deep_text_js, free_port, launch_browser,
                       start_server, status, stop_server)
 
 def replay_rate(run_file, k_start, k_end, sample_every):
@@ -56,7 +56,7 @@ def replay_rate(run_file, k_start, k_end, sample_every):
     (float, sim.Simulation)
         Steps per second, and the simulation at step ``k_end``.
     """
-    from granviz.runfile import open_run
+    from granviz.runs.runfile import open_run
     from sim import Simulation
 
     with open_run(run_file) as rf:
@@ -78,7 +78,7 @@ def replay_rate(run_file, k_start, k_end, sample_every):
 def standalone_rate(run_file, k_start, k_end, sample_every):
     """:func:`replay_rate` in a fresh process (one BLAS thread): steps/s."""
     code = ("import sys\n"
-            "from app.measure import replay_rate\n"
+            "from granviz.cli.dashboard_bench import replay_rate\n"
             "print(replay_rate(sys.argv[1], *map(int, sys.argv[2:5]))[0])\n")
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
     out = subprocess.run([sys.executable, "-c", code, os.fspath(run_file), str(int(k_start)),
@@ -95,8 +95,8 @@ def runner_rate(run_file, seconds, steps_per_s_guess):
     """
     code = (
         "import sys, json\n"
-        "from granviz.runfile import open_run\n"
-        "from granviz.runner import run_to_file\n"
+        "from granviz.runs.runfile import open_run\n"
+        "from granviz.runs.runner import run_to_file\n"
         "with open_run(sys.argv[1]) as rf: t0, dt = rf.checkpoint_time, rf.params.dt\n"
         "r = run_to_file(None, t0 + float(sys.argv[2]) * dt, sys.argv[1], resume=True,\n"
         "                progress=False)\n"
@@ -171,7 +171,7 @@ def measure(hydro="sd", n=30, st=10.0, seconds=8.0, rounds=3, n_latency=5, port=
         if verbose:
             print(*a, flush=True)
 
-    from .dashboard import resolve_hydro
+    from app.dashboard import resolve_hydro
 
     # a level, or a menu entry such as 'auto' (the settings it picks)
     params = resolve_hydro(SimParams(st=st, n=n), hydro)

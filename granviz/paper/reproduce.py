@@ -33,9 +33,9 @@ Error bars
 With K >= 2 seeds every quantity is the mean over seeds and its error the
 standard error ``std(ddof=1) / sqrt(K)``.  alpha is fitted on each seed's
 spectrum over one common range [f_c, f_s] (from the seed means of V_c and
-V-bar), via :func:`granviz.spectra.alpha_with_error` with a list of
+V-bar), via :func:`granviz.analysis.spectra.alpha_with_error` with a list of
 records.  With one seed the record is cut into 4 segments instead (the
-method of :func:`granviz.spectra.alpha_with_error`; V_c and V-bar are then
+method of :func:`granviz.analysis.spectra.alpha_with_error`; V_c and V-bar are then
 also taken per segment).
 """
 
@@ -51,7 +51,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .density import smooth_kymograph
+from granviz.analysis.density import smooth_kymograph
 
 __all__ = [
     "PAPER_TABLE2",
@@ -240,7 +240,7 @@ def plan_runs(out_dir, runs=RUN_LABELS, seeds=3, hydro="sd", dt=None, first_seed
 
 def _file_state(path):
     """(params, complete, t_end, checkpoint_time) of a run file, or None if unreadable."""
-    from .runfile import RunFile, RunFileError
+    from granviz.runs.runfile import RunFile, RunFileError
     try:
         with RunFile(path) as rf:
             return rf.params, rf.complete, rf.t_end, rf.checkpoint_time
@@ -274,7 +274,7 @@ def ensure_run(params, t_end, path, *, progress_fn=None, position_every=POSITION
         ``progress_fn(t)`` with the simulated time reached (a/U0), called about
         every 30 a/U0 and at the end.
     position_every, flush_every, dt_sample : float
-        As in :func:`granviz.runner.run_to_file`, a/U0.
+        As in :func:`granviz.runs.runner.run_to_file`, a/U0.
 
     Returns
     -------
@@ -289,8 +289,8 @@ def ensure_run(params, t_end, path, *, progress_fn=None, position_every=POSITION
         ``path`` holds a complete run with other parameters (the message
         names the file).
     """
-    from .runfile import RunFileError
-    from .runner import run_to_file
+    from granviz.runs.runfile import RunFileError
+    from granviz.runs.runner import run_to_file
 
     final = os.fspath(path)
     part = final + ".part"
@@ -613,13 +613,13 @@ def analyze_run(path, t_end=None, n_last=None, window="triangular", kymo_t_max=N
         Samples of the spectral record; default 16384, or for a shorter run
         the largest power of two it holds (then f0 is not the paper's).
     window : str
-        Data window (:func:`granviz.spectra.window`).
+        Data window (:func:`granviz.analysis.spectra.window`).
     kymo_t_max : float, optional
         Also return the kymograph of ``t <= kymo_t_max`` (for Fig. 1).
     vc_bin : float, optional
         Height (a) over which the kymograph is smoothed before V_c is
         measured (default: the slab height, as in
-        :func:`granviz.spectra.analyze_series`).
+        :func:`granviz.analysis.spectra.analyze_series`).
 
     Returns
     -------
@@ -628,7 +628,7 @@ def analyze_run(path, t_end=None, n_last=None, window="triangular", kymo_t_max=N
         ``lz``, ``slab_height``, ``t_last`` (a/U0 of the last sample),
         ``t_spectrum_start`` (a/U0 of the first spectral sample),
         ``transient`` (:func:`transient_time`, a/U0, NaN if too short);
-        the :func:`granviz.spectra.analyze_series` results ``V_c``, ``V_bar``,
+        the :func:`granviz.analysis.spectra.analyze_series` results ``V_c``, ``V_bar``,
         ``f_c_over_f0``, ``f_s_over_f0``, ``alpha``, ``alpha_err`` (4
         segments), ``alpha_full``, ``note``; ``vc_bin`` (a, as used),
         ``kymo_bin`` (a), ``V_c_unsmoothed`` (V_c on the kymograph's own
@@ -637,9 +637,9 @@ def analyze_run(path, t_end=None, n_last=None, window="triangular", kymo_t_max=N
         None), ``kymo`` (n_last, n_bins), ``v_bar`` (n_last,); and
         ``kymo_fig``/``t_fig`` when ``kymo_t_max`` is given.
     """
-    from .density import cluster_speed
-    from .runfile import open_run
-    from .spectra import analyze_series
+    from granviz.analysis.density import cluster_speed
+    from granviz.runs.runfile import open_run
+    from granviz.analysis.spectra import analyze_series
 
     with open_run(path) as rf:
         params = rf.params
@@ -701,7 +701,7 @@ def _segments(x, k):
 
 def _alpha_over(pieces, dt_s, lo, hi, window, scale=1.0):
     """alpha of each piece over [lo, hi] (units of the full record's f0)."""
-    from .spectra import fit_alpha, slab_spectrum
+    from granviz.analysis.spectra import fit_alpha, slab_spectrum
     out = []
     for x in pieces:
         f, S = slab_spectrum(x, dt_s, x.shape[0] - x.shape[0] % 2, window)
@@ -738,8 +738,8 @@ def summarize_runs(analyses, window="triangular", n_segments=4):
         alpha from its f_c),
         ``transient`` (per seed, a/U0), ``t_spectrum_start``, ``note``.
     """
-    from .density import cluster_speed
-    from .spectra import alpha_with_error, fit_alpha, slab_spectrum
+    from granviz.analysis.density import cluster_speed
+    from granviz.analysis.spectra import alpha_with_error, fit_alpha, slab_spectrum
 
     if not analyses:
         raise ValueError("analyses is empty")
@@ -846,7 +846,7 @@ def summarize_runs(analyses, window="triangular", n_segments=4):
 def _alpha_unbinned(x, dt_s, lo, hi, window):
     """Slope of an ordinary least-squares line through every periodogram point
     in [lo, hi] (no log binning: high frequencies, being many, dominate)."""
-    from .spectra import slab_spectrum
+    from granviz.analysis.spectra import slab_spectrum
     f, S = slab_spectrum(x, dt_s, x.shape[0] - x.shape[0] % 2, window)
     sel = (f >= lo) & (f <= hi) & (S > 0)
     if np.count_nonzero(sel) < 3:
@@ -861,11 +861,11 @@ def _unsmoothed_v_c(out, analyses, method, n_segments, lz, dt_s, f0, hi, window,
     The Table II V_c is measured on the kymograph smoothed over the slab
     height (:func:`smooth_kymograph`).  Without it the 1 a bins resolve
     single spheres; in weak, unsteady waves (run (d)) the profile
-    correlation of :func:`granviz.density.cluster_speed_detail` then falls
+    correlation of :func:`granviz.analysis.density.cluster_speed_detail` then falls
     below its threshold within ~25 a/U0 and V_c follows the spheres
     (~V-bar).  This variant shows how much the choice matters.
     """
-    from .density import cluster_speed
+    from granviz.analysis.density import cluster_speed
 
     a0 = analyses[0]
     if method == "seeds":
@@ -968,7 +968,7 @@ def build_table2(specs, t_end=None, n_last=None, window="triangular", with_figur
     figures : dict
         ``"fig1"``, ``"fig2"``: PNG bytes (empty dict without figures).
     """
-    from .runfile import open_run
+    from granviz.runs.runfile import open_run
 
     specs = list(specs)
     if not specs:
@@ -1010,7 +1010,7 @@ def build_table2(specs, t_end=None, n_last=None, window="triangular", with_figur
         "transient_allowance": TRANSIENT_ALLOWANCE,
         "error": "standard error over seeds (std/sqrt(K)); with one seed, over 4 segments",
     }
-    from . import __version__
+    from granviz import __version__
     settings["granviz_version"] = __version__
     paper_setting = (n_last == N_LAST and settings["t_end"] >= KYMO_T_MAX - 1e-9
                      and settings["hydro"] == "sd")
@@ -1029,7 +1029,7 @@ def build_table2(specs, t_end=None, n_last=None, window="triangular", with_figur
 
 
 def _figures(analyses, summaries):
-    from .figures import fig1_kymographs, fig2_spectra, fig_to_png_bytes
+    from granviz.render.figures import fig1_kymographs, fig2_spectra, fig_to_png_bytes
 
     out = {}
     k_runs = []
@@ -1128,7 +1128,7 @@ def reproduce(out_dir, runs=RUN_LABELS, seeds=3, t_end=None, workers=2, hydro="s
         meant to be copied to another machine, so ``out_dir`` in them is
         shown as ``DIR`` (:func:`display_command`).
 
-    Also writes ``table2.md`` (:func:`granviz.report.table2_markdown`),
+    Also writes ``table2.md`` (:func:`granviz.paper.report.table2_markdown`),
     ``fig1_kymographs.png`` and ``fig2_spectra.png`` to ``out_dir``.
 
     Returns
@@ -1139,7 +1139,7 @@ def reproduce(out_dir, runs=RUN_LABELS, seeds=3, t_end=None, workers=2, hydro="s
     """
     import json
 
-    from .report import write_report
+    from granviz.paper.report import write_report
 
     commands = [display_command(c, out_dir) for c in commands] if commands else None
     t_end = DEFAULT_T_END if t_end is None else float(t_end)
@@ -1157,7 +1157,7 @@ def reproduce(out_dir, runs=RUN_LABELS, seeds=3, t_end=None, workers=2, hydro="s
     with open(table_path + ".tmp", "w") as fh:
         json.dump(json_safe(table), fh, indent=1, allow_nan=False)
     os.replace(table_path + ".tmp", table_path)
-    from .report import table2_markdown
+    from granviz.paper.report import table2_markdown
     md = table2_markdown(table)
     if commands:
         md += "\nCommands:\n\n" + "\n".join(f"    {c}" for c in commands) + "\n"

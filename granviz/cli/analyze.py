@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from .cli import CommandError
+from granviz.cli.args import CommandError
 
 HELP = "print V_c, V-bar, f_c/f0, f_s/f0 and alpha of a run file"
 
@@ -74,7 +74,7 @@ def analyze_file(path, n_last=None, window="triangular", n_segments=4):
     n_last : int, optional
         Samples used; default as :func:`choose_n_last`.
     window : str
-        Data window (see :func:`granviz.spectra.window`).
+        Data window (see :func:`granviz.analysis.spectra.window`).
     n_segments : int
         Segments for the error of alpha.
 
@@ -86,8 +86,8 @@ def analyze_file(path, n_last=None, window="triangular", n_segments=4):
         ``alpha_err``, ``fit_range_over_f0``, ``window``, ``note``,
         ``params``; floats are plain (NaN where undefined).
     """
-    from .runfile import open_run
-    from .spectra import analyze_series
+    from granviz.runs.runfile import open_run
+    from granviz.analysis.spectra import analyze_series
 
     with open_run(path) as rf:
         params = rf.params
@@ -140,7 +140,7 @@ def _fmt(x, spec):
 
 
 def main(args):
-    from .runfile import RunFileError
+    from granviz.runs.runfile import RunFileError
 
     try:
         r = analyze_file(args.file, n_last=args.n_last, window=args.window,

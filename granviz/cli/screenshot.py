@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from .cli import CommandError
+from granviz.cli.args import CommandError
 
 HELP = "write a PNG of the three panels (kymograph, particles, spectrum)"
 
@@ -51,8 +51,9 @@ def _params(args):
 
 
 def main(args):
-    from . import screenshot
-    from .runfile import RunFileError
+    from granviz.cli.browser import browser_screenshot
+    from granviz.render import screenshot
+    from granviz.runs.runfile import RunFileError
 
     t_end = args.t_end
     if t_end is not None and not (math.isfinite(t_end) and t_end > 0):
@@ -64,7 +65,7 @@ def main(args):
     try:
         if args.browser:
             if args.run is not None:
-                out = screenshot.browser_screenshot(
+                out = browser_screenshot(
                     args.out, run=args.run, t_end=t_end, width=args.size[0],
                     height=args.size[1], timeout=args.timeout,
                     query={"color": args.color_by})
@@ -72,7 +73,7 @@ def main(args):
                 p = _params(args)
                 q = {"st": p.st, "n": p.n, "hydro": p.hydro, "seed": p.seed,
                      "color": args.color_by}
-                out = screenshot.browser_screenshot(
+                out = browser_screenshot(
                     args.out, query=q, t_end=300.0 if t_end is None else t_end,
                     width=args.size[0], height=args.size[1], timeout=args.timeout)
         elif args.run is not None:

@@ -4,7 +4,7 @@ Runs the paper's runs in parallel, each seed into its own run file in
 ``--out`` (finished files are skipped and interrupted ones resumed, so the
 command can be stopped and restarted at any time), then writes
 ``report.html`` (self-contained) and ``table2.json`` there and prints the
-table. See :mod:`granviz.reproduce` for the run length and error bars.
+table. See :mod:`granviz.paper.reproduce` for the run length and error bars.
 """
 
 from __future__ import annotations
@@ -13,47 +13,25 @@ import math
 import os
 import shlex
 
-from .cli import CommandError
+from granviz.cli.args import CommandError, positive_float, positive_int
 
 HELP = "reproduce Table II of Ichiki (1995) with error bars"
 
 
-def _positive_float(text):
-    import argparse
-    try:
-        x = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not (math.isfinite(x) and x > 0):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
-    return x
-
-
-def _positive_int(text):
-    import argparse
-    try:
-        x = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if x < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {text!r}")
-    return x
-
-
 def add_arguments(p):
-    from .reproduce import DEFAULT_T_END
+    from granviz.paper.reproduce import DEFAULT_T_END
     p.add_argument("--out", required=True, metavar="DIR",
                    help="directory for the run files, report.html and table2.json")
-    p.add_argument("--seeds", type=_positive_int, default=3, metavar="K",
+    p.add_argument("--seeds", type=positive_int, default=3, metavar="K",
                    help="seeds per run, for the error bars (default 3)")
-    p.add_argument("--t-end", type=_positive_float, default=None, metavar="T",
+    p.add_argument("--t-end", type=positive_float, default=None, metavar="T",
                    help=f"run length in a/U0 (default {DEFAULT_T_END:g}: a measured transient "
                         "allowance plus 16384 samples of 0.3, at least the 6000 of Fig. 1)")
-    p.add_argument("--workers", type=_positive_int, default=min(2, os.cpu_count() or 1),
+    p.add_argument("--workers", type=positive_int, default=min(2, os.cpu_count() or 1),
                    metavar="W", help="parallel processes (default: 2, or fewer cores)")
     p.add_argument("--hydro", choices=("none", "rpy", "sd"), default="sd",
                    help="hydrodynamic level (default sd, the paper's)")
-    p.add_argument("--dt", type=_positive_float, default=None,
+    p.add_argument("--dt", type=positive_float, default=None,
                    help="time step in a/U0; must divide 0.3 (default: SimParams' default)")
     p.add_argument("--runs", default="a,b,c,d,e", metavar="a,b,...",
                    help="paper runs to do (default a,b,c,d,e)")
@@ -95,9 +73,9 @@ def display_command(args):
 
 
 def main(args):
-    from .report import table2_markdown
-    from .reproduce import reproduce
-    from .runfile import RunFileError
+    from granviz.paper.report import table2_markdown
+    from granviz.paper.reproduce import reproduce
+    from granviz.runs.runfile import RunFileError
 
     try:
         out = reproduce(args.out, runs=args.runs, seeds=args.seeds, t_end=args.t_end,

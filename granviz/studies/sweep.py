@@ -2,11 +2,11 @@
 
 Every (St', N, seed) is one task on the cluster and one run file
 ``<out>/st<St'>_n<N>_<hydro>_dt<dt>_seed<seed>.h5``.  A task brings its file to
-completion with :func:`granviz.reproduce.ensure_run` (written as
+completion with :func:`granviz.paper.reproduce.ensure_run` (written as
 ``<file>.part`` and renamed when complete, so a file without ``.part`` is
 always a finished run; an existing complete file is skipped; a partial file
 is resumed from its last checkpoint, bitwise the uninterrupted trajectory),
-then analyses it (:func:`granviz.reproduce.analyze_run`) and returns plain
+then analyses it (:func:`granviz.paper.reproduce.analyze_run`) and returns plain
 numbers.
 
 Worker loss.  When a worker process dies mid-task, Dask's scheduler
@@ -34,7 +34,7 @@ import time as _time
 
 import numpy as np
 
-from .reproduce import DEFAULT_T_END, RunSpec, _stat, json_safe
+from granviz.paper.reproduce import DEFAULT_T_END, RunSpec, _stat, json_safe
 
 __all__ = ["sweep_specs", "run_sweep", "summarize_sweep", "summary_markdown",
            "phase_diagram_figure", "default_cluster_size"]
@@ -130,7 +130,7 @@ class _FileLock:
 
 def _sweep_task(label, seed, params, t_end, path, n_last):
     """One grid point and seed: run (or skip, or resume) and analyse; plain numbers out."""
-    from .reproduce import analyze_run, ensure_run
+    from granviz.paper.reproduce import analyze_run, ensure_run
 
     try:
         from distributed import get_worker
@@ -176,7 +176,7 @@ def run_sweep(out_dir, st_values, n_values, seeds=3, t_end=None, scheduler=None,
     st_values, n_values, seeds, hydro, dt
         As in :func:`sweep_specs`.
     t_end : float, optional
-        Run length, a/U0 (default :data:`granviz.reproduce.DEFAULT_T_END`).
+        Run length, a/U0 (default :data:`granviz.paper.reproduce.DEFAULT_T_END`).
     scheduler : str, optional
         Address of a running Dask scheduler (``tcp://host:port``).  Default:
         start a LocalCluster of ``n_workers`` single-threaded worker
@@ -291,7 +291,7 @@ def run_sweep(out_dir, st_values, n_values, seeds=3, t_end=None, scheduler=None,
              "png": os.path.join(out_dir, "phase_diagram.png")}
     _atomic_write(paths["json"], json.dumps(json_safe(summary), indent=1, allow_nan=False))
     _atomic_write(paths["md"], summary_markdown(summary))
-    from .figures import fig_to_png_bytes
+    from granviz.render.figures import fig_to_png_bytes
     _atomic_write(paths["png"], fig_to_png_bytes(phase_diagram_figure(summary)), binary=True)
     summary["paths"] = paths
     return summary
@@ -318,7 +318,7 @@ def summarize_sweep(runs, st_values=None, n_values=None):
     -------
     dict
         ``schema``, ``st_values``, ``n_values``, ``runs``, ``cells`` (list of
-        dicts ``st``, ``n``, ``n_seeds`` and a :func:`granviz.reproduce._stat`
+        dicts ``st``, ``n``, ``n_seeds`` and a :func:`granviz.paper.reproduce._stat`
         dict per quantity).
     """
     st_axis = sorted(set(float(s) for s in (st_values if st_values is not None
@@ -340,7 +340,7 @@ def summarize_sweep(runs, st_values=None, n_values=None):
 
 def summary_markdown(summary):
     """The cells of a sweep summary as a Markdown table."""
-    from .report import format_value
+    from granviz.paper.report import format_value
     cols = ["St'", "N", "seeds", "V_c (U0)", "V-bar (U0)", "V_c / V-bar", "alpha"]
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for c in summary["cells"]:

@@ -48,7 +48,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 import scipy.signal
 
-from granviz import density as _density
+from granviz.analysis import density as _density
 
 __all__ = [
     "triangular_window",
@@ -191,7 +191,7 @@ def slab_spectrum(series, dt_sample, n_last=N_LAST, window="triangular"):
     Parameters
     ----------
     series : array_like, shape (T, n_slabs) or (T,)
-        Density of each slab per sample (e.g. :func:`granviz.density.slab_density`).
+        Density of each slab per sample (e.g. :func:`granviz.analysis.density.slab_density`).
     dt_sample : float
         Sampling interval, in a/U0 (the paper's is about 0.3).
     n_last : int or None, optional
@@ -534,7 +534,7 @@ def analyze_series(slab_series, z_kymo_or_kymo, v, lz, dt_sample, slab_height=4.
     Parameters
     ----------
     slab_series : array_like, shape (T, n_slabs)
-        Slab densities per sample (:func:`granviz.density.slab_density`).
+        Slab densities per sample (:func:`granviz.analysis.density.slab_density`).
     z_kymo_or_kymo : array_like, shape (T_k, N, 3), (T_k, N) or (T_k, n_bins)
         Either positions (all components, or z heights only) from which a
         kymograph of ``kymo_bins`` bins is built, or a kymograph itself;
@@ -560,7 +560,7 @@ def analyze_series(slab_series, z_kymo_or_kymo, v, lz, dt_sample, slab_height=4.
     kymo_rule : {"volume", "count"}, optional
         Density rule of that kymograph (default ``"volume"``).
     max_lag : int, optional
-        Passed to :func:`granviz.density.cluster_speed_detail`.
+        Passed to :func:`granviz.analysis.density.cluster_speed_detail`.
     vc_bin : float, optional
         Height (a) over which the kymograph is smoothed (periodic moving
         sum) before V_c is measured (default ``slab_height``, the scale of
@@ -583,7 +583,7 @@ def analyze_series(slab_series, z_kymo_or_kymo, v, lz, dt_sample, slab_height=4.
         :func:`alpha_with_error`, or None); ``"fit"`` (:class:`AlphaFit` of
         the single spectrum, for drawing its line, or None); ``"n_last"``,
         ``"dt_sample"``, ``"window"``; ``"cluster"`` (the dict of
-        :func:`granviz.density.cluster_speed_detail`); ``"note"`` (why alpha
+        :func:`granviz.analysis.density.cluster_speed_detail`); ``"note"`` (why alpha
         is NaN, when it is: no moving pattern, or an empty fit range, as for
         the paper's uniform run (e)).
     """

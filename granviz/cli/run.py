@@ -4,27 +4,18 @@ from __future__ import annotations
 
 import math
 
-from .cli import CommandError
+from granviz.cli.args import CommandError, number
 
 HELP = "run one simulation and write an HDF5 (H5MD) run file"
 
 _SIM_OPTIONS = ("preset", "st", "n", "box", "hydro", "wall", "seed", "dt")
 
 
-def _st(text):
-    try:
-        x = float(text)
-    except ValueError:
-        import argparse
-        raise argparse.ArgumentTypeError(f"not a number: {text!r} (use 'inf' for run e)") from None
-    return x
-
-
 def add_arguments(p):
     p.add_argument("--preset", choices="abcde",
                    help="paper run of Table I: a St'=0, b St'=10, c St'=100 (N=30), "
                         "d St'=10 N=15, e St'=inf")
-    p.add_argument("--st", type=_st, help="effective Stokes number St' (>= 0, or inf)")
+    p.add_argument("--st", type=number, help="effective Stokes number St' (>= 0, or inf)")
     p.add_argument("--n", type=int, help="number of spheres")
     p.add_argument("--box", type=float, nargs=3, metavar=("LX", "LY", "LZ"),
                    help="cell sides in sphere radii (default 6 2 80)")
@@ -67,8 +58,8 @@ def _params(args):
 
 
 def main(args):
-    from .runfile import RunFileError
-    from .runner import run_to_file
+    from granviz.runs.runfile import RunFileError
+    from granviz.runs.runner import run_to_file
 
     if args.resume:
         given = [o for o in _SIM_OPTIONS if getattr(args, o) is not None]

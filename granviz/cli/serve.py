@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .cli import CommandError
+from granviz.cli.args import CommandError
 
 HELP = "serve the live dashboard on this machine"
 

@@ -38,7 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .runfile import RunFile, RunFileError, RunWriter
+from granviz.runs.runfile import RunFile, RunFileError, RunWriter
 
 #: Wall seconds of stepping per compiled call (the loop checks for a stop
 #: signal and the flush clock between calls), and the most samples in one.
@@ -238,8 +238,8 @@ def run_to_file(params, t_end, out, *, position_every=1.5, sample_dt=0.3, flush_
         Slabs of the density series (paper: 20 of height 4) and bins of the
         kymograph. Ignored on resume.
     slab_rule, kymograph_rule : {"count", "volume"}
-        Density rules of :func:`granviz.density.slab_density` and
-        :func:`granviz.density.kymograph`. Ignored on resume.
+        Density rules of :func:`granviz.analysis.density.slab_density` and
+        :func:`granviz.analysis.density.kymograph`. Ignored on resume.
     callback : callable, optional
         ``callback(sim, i)`` after sample ``i`` is taken.
 
@@ -263,7 +263,7 @@ def run_to_file(params, t_end, out, *, position_every=1.5, sample_dt=0.3, flush_
     from sim import Simulation
     from sim.linalg import HydroError
 
-    from .density import kymograph, slab_density
+    from granviz.analysis.density import kymograph, slab_density
 
     wall0 = _time.perf_counter()
     out = os.fspath(out)

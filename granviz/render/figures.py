@@ -140,7 +140,7 @@ def plot_kymograph(kymo, t, z_edges_or_lz, ax=None, cmap="gray_r", vmin=0.0,
 
 def _check_fit(fit):
     """Fit values as floats from a dict or an object with those attributes
-    (e.g. :class:`granviz.spectra.AlphaFit`)."""
+    (e.g. :class:`granviz.analysis.spectra.AlphaFit`)."""
     if fit is None:
         return None
     out, missing = {}, []
@@ -175,7 +175,7 @@ def plot_spectrum(f_over_f0, S, fit=None, f_c=None, f_s=None, ax=None, label=Non
         mean, the DC bin) are not drawn.
     S : array_like, shape (n_f,)
         Power spectrum, arbitrary units.
-    fit : dict or granviz.spectra.AlphaFit, optional
+    fit : dict or granviz.analysis.spectra.AlphaFit, optional
         Power-law fit ``log10 S = intercept + alpha * log10(f / f0)`` between
         ``f_lo`` and ``f_hi`` (units of f0), with keys (or attributes) alpha,
         alpha_err, intercept, f_lo, f_hi. Drawn as a dashed line; alpha +- alpha_err goes
@@ -251,7 +251,7 @@ def three_panel_figure(kymo, t, lz, particle_image, f, S, fit=None, f_c=None, f_
     lz : float or array_like, shape (n_z + 1,)
         Cell height or z bin edges, in a.
     particle_image : array_like, shape (H, W, 3) or (H, W, 4), or None
-        Rendered particles (e.g. :meth:`granviz.render.ParticleRenderer.render`);
+        Rendered particles (e.g. :meth:`granviz.render.particles.ParticleRenderer.render`);
         None leaves the middle panel with a note.
     f, S : array_like, shape (n_f,)
         Spectrum (see :func:`plot_spectrum`); None for both leaves the panel

@@ -62,7 +62,7 @@ import os
 
 import numpy as np
 
-from . import __version__
+from granviz import __version__
 
 SCHEMA = "granviz.run"
 SCHEMA_VERSION = 1
