@@ -36,6 +36,8 @@ import math
 import numpy as np
 from numba import njit
 
+from granviz.checks import finite_array, positive_float, positive_int
+
 __all__ = [
     "slab_density",
     "kymograph",
@@ -51,42 +53,6 @@ RULES = ("count", "volume")
 # ---------------------------------------------------------------------------
 # input checks shared by the public functions
 # ---------------------------------------------------------------------------
-
-def _finite_array(x, name, ndims):
-    """``x`` as a float array with ``ndim`` in ``ndims`` and no NaN/inf."""
-    try:
-        arr = np.asarray(x, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a numeric array ({exc})") from None
-    if arr.ndim not in ndims:
-        shapes = " or ".join(_SHAPE_WORDS[d] for d in ndims)
-        raise ValueError(f"{name} must have shape {shapes}, got shape {arr.shape}")
-    if arr.size == 0:
-        raise ValueError(f"{name} is empty (shape {arr.shape})")
-    if not np.all(np.isfinite(arr)):
-        bad = int(np.count_nonzero(~np.isfinite(arr)))
-        raise ValueError(f"{name} contains {bad} NaN or infinite value(s)")
-    return arr
-
-
-_SHAPE_WORDS = {1: "(N,)", 2: "(T, N)", 3: "(T, N, 3)"}
-
-
-def _positive_float(x, name):
-    try:
-        val = float(x)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a positive number, got {x!r}") from None
-    if not (math.isfinite(val) and val > 0.0):
-        raise ValueError(f"{name} must be a positive finite number, got {x!r}")
-    return val
-
-
-def _positive_int(x, name):
-    if isinstance(x, bool) or not isinstance(x, (int, np.integer)) or int(x) < 1:
-        raise ValueError(f"{name} must be a positive integer, got {x!r}")
-    return int(x)
-
 
 def _check_rule(rule, name="rule"):
     if rule not in RULES:
@@ -163,11 +129,11 @@ def slab_density(z, lz, n_slabs=20, rule="count", radius=1.0):
         If ``z`` is not 1-D or 2-D or has NaNs, ``lz``, ``n_slabs`` or
         ``radius`` are not positive, or ``rule`` is unknown.
     """
-    zz = _finite_array(z, "z", (1, 2))
-    lz = _positive_float(lz, "lz")
-    n_slabs = _positive_int(n_slabs, "n_slabs")
+    zz = finite_array(z, "z", (1, 2))
+    lz = positive_float(lz, "lz")
+    n_slabs = positive_int(n_slabs, "n_slabs")
     _check_rule(rule)
-    radius = _positive_float(radius, "radius")
+    radius = positive_float(radius, "radius")
 
     single = zz.ndim == 1
     if single:
@@ -263,7 +229,7 @@ def kymograph(z, lz, n_bins=80, rule="volume", radius=1.0):
         Row ``t`` is the density profile of frame ``t``; bin ``k`` spans
         ``[k, k + 1) * lz / n_bins``.  Rows sum to N.
     """
-    zz = _finite_array(z, "z", (2,))
+    zz = finite_array(z, "z", (2,))
     return slab_density(zz, lz, n_slabs=n_bins, rule=rule, radius=radius)
 
 
@@ -286,7 +252,7 @@ def mean_settling_speed(v):
     float
         V-bar in U0, positive for falling spheres.
     """
-    vv = _finite_array(v, "v", (2, 3))
+    vv = finite_array(v, "v", (2, 3))
     if vv.ndim == 3:
         if vv.shape[2] != 3:
             raise ValueError(f"v must have shape (T, N, 3) or (T, N), got shape {vv.shape}")
@@ -352,9 +318,9 @@ def cluster_speed_detail(kymo, dz, dt_sample, max_lag=None, n_lags=32, min_corr=
         lags; ``"peak_corr"``: normalised correlation peaks;
         ``"all_lags"``/``"all_peak_corr"``: every lag tried.
     """
-    kk = _finite_array(kymo, "kymo", (2,))
-    dz = _positive_float(dz, "dz")
-    dt_sample = _positive_float(dt_sample, "dt_sample")
+    kk = finite_array(kymo, "kymo", (2,))
+    dz = positive_float(dz, "dz")
+    dt_sample = positive_float(dt_sample, "dt_sample")
     n_frames, n_bins = kk.shape
     if n_frames < 2:
         raise ValueError(f"kymo needs at least 2 frames (rows), got {n_frames}")
@@ -362,10 +328,10 @@ def cluster_speed_detail(kymo, dz, dt_sample, max_lag=None, n_lags=32, min_corr=
         raise ValueError(f"kymo needs at least 3 bins along z (columns), got {n_bins}")
     if max_lag is None:
         max_lag = max(1, n_frames // 4)
-    max_lag = _positive_int(max_lag, "max_lag")
+    max_lag = positive_int(max_lag, "max_lag")
     if max_lag >= n_frames:
         raise ValueError(f"max_lag must be below the number of frames {n_frames}, got {max_lag}")
-    n_lags = _positive_int(n_lags, "n_lags")
+    n_lags = positive_int(n_lags, "n_lags")
     if not (0.0 <= float(min_corr) < 1.0):
         raise ValueError(f"min_corr must lie in [0, 1), got {min_corr!r}")
 

@@ -49,6 +49,7 @@ import numpy as np
 import scipy.signal
 
 from granviz.analysis import density as _density
+from granviz.checks import finite_array, positive_float, positive_int
 
 __all__ = [
     "triangular_window",
@@ -67,29 +68,12 @@ N_LAST = 16384
 WINDOWS = ("triangular", "parzen-nr", "bartlett-nr2", "parzen-cubic", "hann", "none")
 
 
-_positive_float = _density._positive_float  # one check, one message
-
-
-def _positive_int(x, name, minimum=1):
-    if isinstance(x, bool) or not isinstance(x, (int, np.integer)) or int(x) < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {x!r}")
-    return int(x)
+#: How the arrays of this module are named in error messages, by dimension.
+_SHAPES = {1: "(n,)", 2: "(n_samples, n_series)", 3: "(n_samples, n_spheres, 3)"}
 
 
 def _finite_array(x, name, ndims):
-    try:
-        arr = np.asarray(x, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a numeric array ({exc})") from None
-    if arr.ndim not in ndims:
-        raise ValueError(f"{name} must have {' or '.join(map(str, ndims))} dimension(s), "
-                         f"got shape {arr.shape}")
-    if arr.size == 0:
-        raise ValueError(f"{name} is empty (shape {arr.shape})")
-    if not np.all(np.isfinite(arr)):
-        bad = int(np.count_nonzero(~np.isfinite(arr)))
-        raise ValueError(f"{name} contains {bad} NaN or infinite value(s)")
-    return arr
+    return finite_array(x, name, ndims, shape_words=_SHAPES)
 
 
 # ---------------------------------------------------------------------------
@@ -115,7 +99,7 @@ def triangular_window(n, edition=1):
     numpy.ndarray, shape (n,)
         ``w_j`` for ``j = 0 .. n - 1``.
     """
-    n = _positive_int(n, "n")
+    n = positive_int(n, "n")
     j = np.arange(n, dtype=float)
     if edition == 1:
         return 1.0 - np.abs((j - 0.5 * (n - 1)) / (0.5 * (n + 1)))
@@ -144,7 +128,7 @@ def window(name="triangular", n=N_LAST):
     -------
     numpy.ndarray, shape (n,)
     """
-    n = _positive_int(n, "n")
+    n = positive_int(n, "n")
     if name in ("triangular", "parzen-nr"):
         return triangular_window(n, edition=1)
     if name == "bartlett-nr2":
@@ -219,11 +203,11 @@ def slab_spectrum(series, dt_sample, n_last=N_LAST, window="triangular"):
     x = _finite_array(series, "series", (1, 2))
     if x.ndim == 1:
         x = x[:, None]
-    dt_sample = _positive_float(dt_sample, "dt_sample")
+    dt_sample = positive_float(dt_sample, "dt_sample")
     n_have = x.shape[0]
     if n_last is None:
         n_last = n_have - n_have % 2
-    n_last = _positive_int(n_last, "n_last", minimum=4)
+    n_last = positive_int(n_last, "n_last", minimum=4)
     if n_last % 2:
         raise ValueError(f"n_last must be even, got {n_last}")
     if n_have < n_last:
@@ -375,11 +359,11 @@ def fit_alpha(f, S, f_lo, f_hi, n_bins=20, segments=None):
     SS = _finite_array(S, "S", (1,))
     if ff.shape != SS.shape:
         raise ValueError(f"f and S must have the same shape, got {ff.shape} and {SS.shape}")
-    f_lo = _positive_float(f_lo, "f_lo")
-    f_hi = _positive_float(f_hi, "f_hi")
+    f_lo = positive_float(f_lo, "f_lo")
+    f_hi = positive_float(f_hi, "f_hi")
     if f_lo >= f_hi:
         raise ValueError(f"f_lo must be below f_hi, got f_lo={f_lo} and f_hi={f_hi}")
-    n_bins = _positive_int(n_bins, "n_bins", minimum=3)
+    n_bins = positive_int(n_bins, "n_bins", minimum=3)
     inside = (ff >= f_lo) & (ff <= f_hi)
     if np.any(ff[inside] <= 0):
         raise ValueError("f must be positive in the fit range")
@@ -470,9 +454,9 @@ def alpha_with_error(series, dt_sample, f_lo_over_f0, f_hi_over_f0, n_segments=4
         On bad arguments, too few samples, or a fit range with fewer than
         3 populated bins in a piece.
     """
-    dt_sample = _positive_float(dt_sample, "dt_sample")
-    lo = _positive_float(f_lo_over_f0, "f_lo_over_f0")
-    hi = _positive_float(f_hi_over_f0, "f_hi_over_f0")
+    dt_sample = positive_float(dt_sample, "dt_sample")
+    lo = positive_float(f_lo_over_f0, "f_lo_over_f0")
+    hi = positive_float(f_hi_over_f0, "f_hi_over_f0")
     if lo >= hi:
         raise ValueError(f"f_lo_over_f0 must be below f_hi_over_f0, got {lo} and {hi}")
 
@@ -490,7 +474,7 @@ def alpha_with_error(series, dt_sample, f_lo_over_f0, f_hi_over_f0, n_segments=4
         method = "records"
     else:
         x = _finite_array(series, "series", (1, 2))
-        n_segments = _positive_int(n_segments, "n_segments", minimum=2)
+        n_segments = positive_int(n_segments, "n_segments", minimum=2)
         f_full, S_full = slab_spectrum(x, dt_sample, n_last, window)
         n_used = 2 * f_full.size
         seg_len = (n_used // n_segments) & ~1
@@ -587,9 +571,9 @@ def analyze_series(slab_series, z_kymo_or_kymo, v, lz, dt_sample, slab_height=4.
         is NaN, when it is: no moving pattern, or an empty fit range, as for
         the paper's uniform run (e)).
     """
-    lz = _positive_float(lz, "lz")
-    dt_sample = _positive_float(dt_sample, "dt_sample")
-    slab_height = _positive_float(slab_height, "slab_height")
+    lz = positive_float(lz, "lz")
+    dt_sample = positive_float(dt_sample, "dt_sample")
+    slab_height = positive_float(slab_height, "slab_height")
     if kymo_input not in ("auto", "positions", "kymograph"):
         raise ValueError(f"kymo_input must be 'auto', 'positions' or 'kymograph', "
                          f"got {kymo_input!r}")
@@ -618,7 +602,7 @@ def analyze_series(slab_series, z_kymo_or_kymo, v, lz, dt_sample, slab_height=4.
                              f"got {zk.shape}")
         kymo = zk
 
-    vc_bin = slab_height if vc_bin is None else _positive_float(vc_bin, "vc_bin")
+    vc_bin = slab_height if vc_bin is None else positive_float(vc_bin, "vc_bin")
     kymo_vc = _density.smooth_kymograph(kymo, lz / kymo.shape[1], vc_bin)
     cluster = _density.cluster_speed_detail(kymo_vc, lz / kymo_vc.shape[1], dt_sample,
                                             max_lag=max_lag)

@@ -728,8 +728,8 @@ def _plot_accuracy_cost(res, path):
         lines.append(f"{numbers[r['label']]:2d}  {r['label'][:38]:38s} {r['cost_us']:6.1f} "
                      f"{100 * r['vbar_err_bound']:9.2f}%")
     tail = res["reference"].get("r_lub_tail", {})
-    lines += ["", f"reference: sd, tol 1e-12, table 0.05, r_lub 10, dt 0.05",
-              f"  errors against the direct Ewald sum at the same settings;",
+    lines += ["", "reference: sd, tol 1e-12, table 0.05, r_lub 10, dt 0.05",
+              "  errors against the direct Ewald sum at the same settings;",
               f"  {res['n_windows']} windows of {res['settle']:g} + {res['measure']:g} a/U0",
               "  (settle, then measure) from a reference run"]
     if "rel_change_10_to_inf" in tail:

@@ -81,9 +81,3 @@ def main(argv=None):
         print(f"granviz {args.command}: interrupted", file=sys.stderr)
         return 130
 
-
-if __name__ == "__main__":
-    # `python -m granviz.cli` would load this file twice (as __main__ and as
-    # granviz.cli); run the package's copy so exceptions match.
-    from granviz.cli import main as _main
-    sys.exit(_main())

@@ -13,8 +13,8 @@ from __future__ import annotations
 import json
 import math
 
-import numpy as np
 
+from granviz.checks import json_safe
 from granviz.cli.args import CommandError
 
 HELP = "print V_c, V-bar, f_c/f0, f_s/f0 and alpha of a run file"
@@ -119,22 +119,6 @@ def analyze_file(path, n_last=None, window="triangular", n_segments=4):
     }
 
 
-def _json_safe(x):
-    if isinstance(x, float):
-        if math.isnan(x):
-            return None
-        if math.isinf(x):
-            return "inf" if x > 0 else "-inf"
-        return x
-    if isinstance(x, dict):
-        return {k: _json_safe(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_json_safe(v) for v in x]
-    if isinstance(x, np.generic):
-        return _json_safe(x.item())
-    return x
-
-
 def _fmt(x, spec):
     return "n/a" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, spec)
 
@@ -148,7 +132,7 @@ def main(args):
     except RunFileError as exc:
         raise CommandError(str(exc)) from None
     if args.json:
-        print(json.dumps(_json_safe(r), allow_nan=False))
+        print(json.dumps(json_safe(r), allow_nan=False))
         return 0
     p = r["params"]
     print(f"{r['file']}: St' = {p['st']:g}, N = {p['n']}, hydro = {p['hydro']}, "

@@ -64,7 +64,7 @@ def start_server(port, max_sims=2, extra_args=(), env=None, timeout=90.0, run_di
     subprocess.Popen
         Stop it with :func:`stop_server`.
     """
-    cmd = [sys.executable, "-m", "granviz.cli", "serve", "--port", str(port),
+    cmd = [sys.executable, "-m", "granviz", "serve", "--port", str(port),
            "--max-sims", str(max_sims), *extra_args]
     if run_dir is not None:
         cmd += ["--run-dir", os.fspath(run_dir)]

@@ -9,7 +9,6 @@ table. See :mod:`granviz.paper.reproduce` for the run length and error bars.
 
 from __future__ import annotations
 
-import math
 import os
 import shlex
 
@@ -19,7 +18,7 @@ HELP = "reproduce Table II of Ichiki (1995) with error bars"
 
 
 def add_arguments(p):
-    from granviz.paper.reproduce import DEFAULT_T_END
+    from granviz.paper.table1 import DEFAULT_T_END
     p.add_argument("--out", required=True, metavar="DIR",
                    help="directory for the run files, report.html and table2.json")
     p.add_argument("--seeds", type=positive_int, default=3, metavar="K",

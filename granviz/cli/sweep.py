@@ -16,7 +16,7 @@ HELP = "run a St' x N grid on Dask distributed"
 
 
 def add_arguments(p):
-    from granviz.paper.reproduce import DEFAULT_T_END
+    from granviz.paper.table1 import DEFAULT_T_END
     p.add_argument("--st", type=st_value, nargs="+", required=True, metavar="ST",
                    help="effective Stokes numbers St' of the grid (e.g. 0 1 10 100; inf allowed)")
     p.add_argument("--n", type=positive_int, nargs="+", required=True, metavar="N",

@@ -57,7 +57,7 @@ def table2_rows(table):
         ``run``, ``quantity`` (display name), ``paper``, ``ours``,
         ``difference`` (ours - paper), ``relative`` (percent), ``n_sigma``,
         ``z (one run)``: formatted strings (see
-        :func:`granviz.paper.reproduce.compare_with_paper`).
+        :func:`granviz.paper.table2.compare_with_paper`).
     """
     rows = []
     for label, comp in table.get("comparison", {}).items():
@@ -108,7 +108,7 @@ def _vc_scales(table):
 
 
 def _sensitivity_rows(table):
-    """Other analysis choices on the same data (:func:`granviz.paper.reproduce.summarize_runs`)."""
+    """Other analysis choices on the same data (:func:`granviz.paper.table2.summarize_runs`)."""
     rows = []
     smooth, fine = _vc_scales(table)
     for label, r in table.get("runs", {}).items():
@@ -220,7 +220,7 @@ def variants_markdown(tables, labels=("b", "c", "d"), quantities=_QUANTITIES):
     str
         A Markdown table: run, quantity, paper, then mean +- error per variant.
     """
-    from granviz.paper.reproduce import PAPER_ALPHA_ERR, PAPER_TABLE2
+    from granviz.paper.table1 import PAPER_ALPHA_ERR, PAPER_TABLE2
     names = list(tables)
     cols = ["run", "quantity", "paper"] + names
     rows = []

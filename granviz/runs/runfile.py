@@ -252,10 +252,10 @@ class RunWriter:
     # ---- construction
 
     @classmethod
-    def create(cls, path, params, *, sample_every, dt_sample, position_every,
-               n_slabs=20, n_bins=80, slab_rule="count", kymograph_rule="volume",
-               wall_positions=None, t_end=None, force=False, author=None,
-               chunk_bytes=CHUNK_BYTES):
+    def create(cls, path, params, *, grid=None, sample_every=None, dt_sample=None,
+               position_every=None, n_slabs=None, n_bins=None, slab_rule=None,
+               kymograph_rule=None, wall_positions=None, t_end=None, force=False,
+               author=None, chunk_bytes=CHUNK_BYTES):
         """Create a new run file with empty, resizable datasets.
 
         Parameters
@@ -265,6 +265,10 @@ class RunWriter:
             ``force`` is true.
         params : sim.SimParams
             Stored, every field, as attributes of ``/parameters``.
+        grid : granviz.runs.sampling.SamplingGrid, optional
+            The sampling grid (default ``SamplingGrid()``); it gives every
+            value below that is not passed (``sample_every`` and
+            ``position_every`` through ``grid.plan(params.dt)``).
         sample_every : int
             Simulation steps between samples (>= 1).
         dt_sample : float
@@ -286,6 +290,18 @@ class RunWriter:
         chunk_bytes : int
             Target HDF5 chunk size in bytes.
         """
+        from granviz.runs.sampling import SamplingGrid
+
+        grid = SamplingGrid() if grid is None else grid
+        if sample_every is None or position_every is None:
+            plan = grid.plan(params.dt)
+            sample_every = plan.sample_every if sample_every is None else sample_every
+            position_every = plan.position_every if position_every is None else position_every
+        dt_sample = grid.dt_sample if dt_sample is None else dt_sample
+        n_slabs = grid.n_slabs if n_slabs is None else n_slabs
+        n_bins = grid.n_bins if n_bins is None else n_bins
+        slab_rule = grid.slab_rule if slab_rule is None else slab_rule
+        kymograph_rule = grid.kymograph_rule if kymograph_rule is None else kymograph_rule
         h5py = _h5py()
         path = os.fspath(path)
         if os.path.exists(path) and not force:
@@ -449,6 +465,14 @@ class RunWriter:
         b["vbar"].append(float(v_bar))
         b["ncoll"].append(int(n_collisions))
         self.n_samples += 1
+
+    def add_rows(self, rows):
+        """Buffer the samples and frames of a :class:`granviz.runs.sampling.SampleRows`."""
+        for j in range(len(rows)):
+            self.add_sample(rows.step[j], rows.time[j], rows.slab[j], rows.kymo[j],
+                            rows.v_bar[j], rows.n_collisions[j])
+        for f, j in enumerate(rows.frame_rows):
+            self.add_frame(rows.step[j], rows.time[j], rows.positions[f], rows.velocities[f])
 
     def add_frame(self, step, time, positions, velocities):
         """Buffer one particle frame: positions and velocities, each (N, 3)."""

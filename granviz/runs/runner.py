@@ -10,16 +10,15 @@
     every flush_every samples (or flush_seconds of wall time, or on SIGINT /
     SIGTERM): write the buffered rows and sim.get_state(), flush HDF5
 
-Without a callback the steps of up to ``MAX_CHUNK`` samples (about
-``CHUNK_SECONDS`` of stepping, never past a flush point) run in one
+Without a callback the steps of up to ``grid.max_chunk`` samples (about
+``grid.chunk_seconds`` of stepping, never past a flush point) run in one
 compiled call (:meth:`sim.Simulation.step_sampled`) and their rows are
-computed together: the same file, bitwise (tested), and with the
-default flush interval 1.6x faster than before for paper run (b)
-(3000 a/U0: 5.5 s -> 3.4 s, half a second of it set-up).
+computed together (:func:`granviz.runs.sampling.sample_rows`): the same
+file, bitwise, as one sample at a time (tested).
 
 Sampling and dt: the observables are sampled every ``sample_every`` steps,
 so ``dt_sample / dt`` must be an integer (to 1e-9 relative); otherwise
-:func:`sampling_plan` raises a ValueError that suggests valid time steps.
+:func:`granviz.runs.sampling.sampling_plan` raises a ValueError that suggests valid time steps.
 Sample i is stored at time ``i * dt_sample`` and step ``i * sample_every``;
 the simulation's own clock, a running sum of dt, may differ from that in the
 last bits. Particle frames and flushes fall on samples, so a checkpoint is
@@ -39,23 +38,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from granviz.runs.runfile import RunFile, RunFileError, RunWriter
+from granviz.runs.sampling import SamplingGrid, n_samples_for, sample_rows
 
-#: Wall seconds of stepping per compiled call (the loop checks for a stop
-#: signal and the flush clock between calls), and the most samples in one.
-CHUNK_SECONDS = 0.05
-MAX_CHUNK = 256
-
-
-@dataclass(frozen=True)
-class SamplingPlan:
-    """Sampling intervals in steps and samples (see :func:`sampling_plan`)."""
-
-    dt: float
-    dt_sample: float
-    sample_every: int      # steps per sample
-    position_every: int    # samples per particle frame
-    flush_every: int       # samples per flush
-
+__all__ = ["run_to_file", "RunResult"]
 
 @dataclass(frozen=True)
 class RunResult:
@@ -101,66 +86,6 @@ class RunResult:
     complete: bool
 
 
-def _ratio(name, value, unit, unit_name):
-    r = value / unit
-    k = int(round(r))
-    if k < 1 or abs(k * unit - value) > 1e-9 * value:
-        raise ValueError(
-            f"{name} = {value:g} must be a whole multiple of {unit_name} = {unit:g} "
-            f"(ratio {r:.6g})")
-    return k
-
-
-def sampling_plan(dt, dt_sample=0.3, position_every=1.5, flush_every=30.0):
-    """Turn time intervals into whole numbers of steps and samples.
-
-    Parameters
-    ----------
-    dt : float
-        Simulation time step, a/U0.
-    dt_sample : float
-        Sampling interval of the observables, a/U0 (paper: 0.3).
-    position_every : float
-        Interval between stored particle frames, a/U0; a multiple of dt_sample.
-    flush_every : float
-        Interval between flushes (and checkpoints), a/U0; a multiple of
-        dt_sample.
-
-    Returns
-    -------
-    SamplingPlan
-
-    Raises
-    ------
-    ValueError
-        If dt does not divide dt_sample (the message suggests time steps that
-        do), or an interval is not a multiple of dt_sample.
-    """
-    dt, dt_sample = float(dt), float(dt_sample)
-    if not (dt > 0 and math.isfinite(dt)):
-        raise ValueError(f"dt must be a positive number, got {dt!r}")
-    if not (dt_sample > 0 and math.isfinite(dt_sample)):
-        raise ValueError(f"dt_sample must be a positive number, got {dt_sample!r}")
-    r = dt_sample / dt
-    m = int(round(r))
-    if m < 1 or abs(m * dt - dt_sample) > 1e-9 * dt_sample:
-        lo = max(1, math.floor(r))
-        ok = sorted({dt_sample / k for k in (lo, lo + 1)})
-        raise ValueError(
-            f"dt = {dt:g} does not divide the sampling interval dt_sample = {dt_sample:g} "
-            f"(ratio {r:.6g}); choose dt = dt_sample/k, e.g. "
-            + " or ".join(f"{x:.6g}" for x in ok))
-    p = _ratio("position_every", float(position_every), dt_sample, "dt_sample")
-    fl = _ratio("flush_every", float(flush_every), dt_sample, "dt_sample")
-    return SamplingPlan(dt=dt, dt_sample=dt_sample, sample_every=m, position_every=p,
-                        flush_every=fl)
-
-
-def n_samples_for(t_end, dt_sample):
-    """Index of the last sample of a run to ``t_end``: ceil(t_end / dt_sample)."""
-    return int(math.ceil(float(t_end) / dt_sample - 1e-9))
-
-
 class _StopFlag:
     """Turn SIGINT/SIGTERM into a flag the loop checks between samples.
 
@@ -198,9 +123,9 @@ def _progress_bar(enabled, t0, t_end):
                            "[{elapsed}<{remaining}, {rate_fmt}]{postfix}")
 
 
-def run_to_file(params, t_end, out, *, position_every=1.5, sample_dt=0.3, flush_every=300.0,
-                flush_seconds=60.0, resume=False, force=False, progress=True,
-                n_slabs=20, n_bins=80, slab_rule="count", kymograph_rule="volume",
+def run_to_file(params, t_end, out, *, grid=None, position_every=None, sample_dt=None,
+                flush_every=None, flush_seconds=60.0, resume=False, force=False, progress=True,
+                n_slabs=None, n_bins=None, slab_rule=None, kymograph_rule=None,
                 callback=None):
     """Run a simulation to ``t_end`` and write it to the run file ``out``.
 
@@ -215,6 +140,9 @@ def run_to_file(params, t_end, out, *, position_every=1.5, sample_dt=0.3, flush_
         larger value extends a finished run).
     out : str or os.PathLike
         Run file to write (or, with ``resume=True``, to continue in place).
+    grid : granviz.runs.sampling.SamplingGrid, optional
+        The sampling grid (default ``SamplingGrid()``: the paper's). The
+        keyword arguments below override its fields one by one.
     position_every : float
         Interval of stored positions and velocities, a/U0 (multiple of
         ``sample_dt``). Ignored on resume (the file's is kept).
@@ -223,8 +151,7 @@ def run_to_file(params, t_end, out, *, position_every=1.5, sample_dt=0.3, flush_
         whole multiple of ``params.dt``. Ignored on resume.
     flush_every : float
         Simulated time between flushes and checkpoints, a/U0 (multiple of
-        ``sample_dt``; default 300: a flush costs a few ms, and at ~1000
-        a/U0 per second (N = 30, sd) every 30 a/U0 it took 15 % of the run).
+        ``sample_dt``).
     flush_seconds : float
         Also flush when this much wall time passed since the last flush.
     resume : bool
@@ -263,10 +190,13 @@ def run_to_file(params, t_end, out, *, position_every=1.5, sample_dt=0.3, flush_
     from sim import Simulation
     from sim.linalg import HydroError
 
-    from granviz.analysis.density import kymograph, slab_density
-
     wall0 = _time.perf_counter()
     out = os.fspath(out)
+    over = {k: v for k, v in (("dt_sample", sample_dt), ("position_every", position_every),
+                              ("flush_every", flush_every), ("n_slabs", n_slabs),
+                              ("n_bins", n_bins), ("slab_rule", slab_rule),
+                              ("kymograph_rule", kymograph_rule)) if v is not None}
+    grid = (SamplingGrid() if grid is None else grid).replace(**over)
     resumed_from = None
     if resume:
         with RunFile(out) as rf:
@@ -283,19 +213,19 @@ def run_to_file(params, t_end, out, *, position_every=1.5, sample_dt=0.3, flush_
                 raise ValueError(f"t_end not given and {out} records none")
             t_end = stored_t_end
         dt_s = float(sm["dt_sample"])
-        plan = sampling_plan(params.dt, dt_s, sm["position_every"] * dt_s,
-                             _flush_interval(flush_every, dt_s))
+        grid = SamplingGrid.from_run_file(
+            sm, flush_every=_flush_interval(grid.flush_every, dt_s),
+            chunk_seconds=grid.chunk_seconds, max_chunk=grid.max_chunk)
+        plan = grid.plan(params.dt)
         if plan.sample_every != int(sm["sample_every"]):
             raise RunFileError(f"{out}: stored sample_every {sm['sample_every']} does not match "
                                f"dt_sample/dt = {plan.sample_every}")
-        n_slabs, n_bins = int(sm["n_slabs"]), int(sm["n_bins"])
-        slab_rule, kymograph_rule = sm["slab_rule"], sm["kymograph_rule"]
     else:
         if params is None:
             raise ValueError("params must be given for a new run (resume=False)")
         if t_end is None:
             raise ValueError("t_end must be given for a new run")
-        plan = sampling_plan(params.dt, sample_dt, position_every, flush_every)
+        plan = grid.plan(params.dt)
     t_end = float(t_end)
     if not (t_end >= 0 and math.isfinite(t_end)):
         raise ValueError(f"t_end must be a finite time >= 0, got {t_end!r}")
@@ -304,20 +234,11 @@ def run_to_file(params, t_end, out, *, position_every=1.5, sample_dt=0.3, flush_
     lz = float(params.box[2])
 
     def sample_batch(res, writer, i0):
-        """Write samples i0 + 1 ... of a ``step_sampled`` result (the density
-        rules treat frames independently, so a batch gives the rows one by
-        one would; V-bar row by row)."""
+        """Write samples i0 + 1 ... of a ``step_sampled`` result."""
         pos, vel = res["positions"], res["velocities"]
-        z = pos[:, :, 2]
-        slab = slab_density(z, lz, n_slabs=n_slabs, rule=slab_rule)
-        kymo = kymograph(z, lz, n_bins=n_bins, rule=kymograph_rule)
-        for j in range(len(z)):
-            i = i0 + 1 + j
-            step = int(res["step"][j])
-            writer.add_sample(step, i * dt_s, slab[j], kymo[j], -float(np.mean(vel[j, :, 2])),
-                              int(res["n_collisions"][j]))
-            if i % plan.position_every == 0:
-                writer.add_frame(step, i * dt_s, pos[j], vel[j])
+        rows = sample_rows(pos[:, :, 2], vel[:, :, 2], res["step"], res["n_collisions"],
+                           i0 + 1, grid, plan, lz, pos, vel)
+        writer.add_rows(rows)
 
     def open_writer():
         if resume:
@@ -335,11 +256,8 @@ def run_to_file(params, t_end, out, *, position_every=1.5, sample_dt=0.3, flush_
             writer.set_t_end(t_end)
             return sim, writer, i
         sim = Simulation(params)
-        writer = RunWriter.create(
-            out, params, sample_every=m, dt_sample=dt_s, position_every=plan.position_every,
-            n_slabs=n_slabs, n_bins=n_bins, slab_rule=slab_rule,
-            kymograph_rule=kymograph_rule, wall_positions=sim.wall_positions,
-            t_end=t_end, force=force)
+        writer = RunWriter.create(out, params, grid=grid, wall_positions=sim.wall_positions,
+                                  t_end=t_end, force=force)
         try:
             sample_batch(sim.current_sample(), writer, -1)
             if callback is not None:
@@ -361,7 +279,7 @@ def run_to_file(params, t_end, out, *, position_every=1.5, sample_dt=0.3, flush_
             chunk = 1
             while i < i_end and not flag.stop:
                 # chunks of samples in one compiled call each, about
-                # CHUNK_SECONDS long, ending on every flush point; one sample
+                # grid.chunk_seconds long, ending on every flush point; one sample
                 # at a time for a callback, which sees every sample's state
                 k = 1 if callback is not None else min(
                     chunk, i_end - i, plan.flush_every - i % plan.flush_every)
@@ -376,7 +294,7 @@ def run_to_file(params, t_end, out, *, position_every=1.5, sample_dt=0.3, flush_
                 if callback is not None:
                     callback(sim, i)
                 per = (_time.perf_counter() - t0) / k
-                chunk = int(min(MAX_CHUNK, max(1, CHUNK_SECONDS / max(per, 1e-9))))
+                chunk = int(min(grid.max_chunk, max(1, grid.chunk_seconds / max(per, 1e-9))))
                 now = _time.perf_counter()
                 if (i % plan.flush_every == 0 or i == i_end or flag.stop
                         or now - last_flush >= flush_seconds):

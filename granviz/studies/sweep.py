@@ -2,11 +2,11 @@
 
 Every (St', N, seed) is one task on the cluster and one run file
 ``<out>/st<St'>_n<N>_<hydro>_dt<dt>_seed<seed>.h5``.  A task brings its file to
-completion with :func:`granviz.paper.reproduce.ensure_run` (written as
+completion with :func:`granviz.runs.campaign.ensure_run` (written as
 ``<file>.part`` and renamed when complete, so a file without ``.part`` is
 always a finished run; an existing complete file is skipped; a partial file
 is resumed from its last checkpoint, bitwise the uninterrupted trajectory),
-then analyses it (:func:`granviz.paper.reproduce.analyze_run`) and returns plain
+then analyses it (:func:`granviz.paper.table2.analyze_run`) and returns plain
 numbers.
 
 Worker loss.  When a worker process dies mid-task, Dask's scheduler
@@ -34,7 +34,10 @@ import time as _time
 
 import numpy as np
 
-from granviz.paper.reproduce import DEFAULT_T_END, RunSpec, _stat, json_safe
+from granviz.checks import json_safe
+from granviz.paper.table1 import DEFAULT_T_END
+from granviz.paper.table2 import seed_stat
+from granviz.runs.campaign import RunSpec
 
 __all__ = ["sweep_specs", "run_sweep", "summarize_sweep", "summary_markdown",
            "phase_diagram_figure", "default_cluster_size"]
@@ -130,7 +133,8 @@ class _FileLock:
 
 def _sweep_task(label, seed, params, t_end, path, n_last):
     """One grid point and seed: run (or skip, or resume) and analyse; plain numbers out."""
-    from granviz.paper.reproduce import analyze_run, ensure_run
+    from granviz.paper.table2 import analyze_run
+    from granviz.runs.campaign import ensure_run
 
     try:
         from distributed import get_worker
@@ -176,7 +180,7 @@ def run_sweep(out_dir, st_values, n_values, seeds=3, t_end=None, scheduler=None,
     st_values, n_values, seeds, hydro, dt
         As in :func:`sweep_specs`.
     t_end : float, optional
-        Run length, a/U0 (default :data:`granviz.paper.reproduce.DEFAULT_T_END`).
+        Run length, a/U0 (default :data:`granviz.paper.table1.DEFAULT_T_END`).
     scheduler : str, optional
         Address of a running Dask scheduler (``tcp://host:port``).  Default:
         start a LocalCluster of ``n_workers`` single-threaded worker
@@ -318,7 +322,7 @@ def summarize_sweep(runs, st_values=None, n_values=None):
     -------
     dict
         ``schema``, ``st_values``, ``n_values``, ``runs``, ``cells`` (list of
-        dicts ``st``, ``n``, ``n_seeds`` and a :func:`granviz.paper.reproduce._stat`
+        dicts ``st``, ``n``, ``n_seeds`` and a :func:`granviz.paper.table2.seed_stat`
         dict per quantity).
     """
     st_axis = sorted(set(float(s) for s in (st_values if st_values is not None
@@ -332,7 +336,7 @@ def summarize_sweep(runs, st_values=None, n_values=None):
                         key=lambda r: r["seed"])
             cell = {"st": st, "n": n, "n_seeds": len(rs), "seeds": [r["seed"] for r in rs]}
             for q in CELL_QUANTITIES:
-                cell[q] = _stat([r.get(q, math.nan) for r in rs], "seeds")
+                cell[q] = seed_stat([r.get(q, math.nan) for r in rs], "seeds")
             cells.append(cell)
     return {"schema": "granviz.sweep", "schema_version": 1, "st_values": st_axis,
             "n_values": n_axis, "runs": list(runs), "cells": cells}

@@ -155,7 +155,7 @@ def test_browser_screenshot_command(tmp_path):
     from PIL import Image
 
     out = tmp_path / "dash.png"
-    res = subprocess.run([sys.executable, "-m", "granviz.cli", "screenshot", "--browser",
+    res = subprocess.run([sys.executable, "-m", "granviz", "screenshot", "--browser",
                           "--preset", "b", "--hydro", "rpy", "--t-end", "40",
                           "--out", str(out), "--timeout", "120"],
                          capture_output=True, text=True, timeout=180)

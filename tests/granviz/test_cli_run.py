@@ -14,7 +14,8 @@ import pytest
 from granviz import cli
 from granviz.analysis.density import kymograph, slab_density
 from granviz.runs.runfile import open_run
-from granviz.runs.runner import run_to_file, sampling_plan
+from granviz.runs.runner import run_to_file
+from granviz.runs.sampling import sampling_plan
 from sim import SimParams, Simulation
 
 # The `granviz` console script, run by this interpreter. (``python -m granviz.cli``

@@ -15,15 +15,17 @@ import numpy as np
 import pytest
 
 from granviz import cli
-from granviz.paper.report import table2_markdown, table2_rows
-from granviz.analysis.density import cluster_speed
-from granviz.paper.reproduce import (DEFAULT_T_END, DT_SAMPLE, KYMO_T_MAX, N_LAST, PAPER_TABLE2,
-                               QUANTITIES, TRANSIENT_ALLOWANCE, compare_with_paper,
-                               default_t_end, display_command, ensure_run, plan_runs, reproduce,
-                               run_all, smooth_kymograph, transient_time)
+from granviz.analysis.density import cluster_speed, smooth_kymograph
 from granviz.analysis.spectra import analyze_series
+from granviz.paper.report import table2_markdown, table2_rows
+from granviz.paper.reproduce import display_command, reproduce
+from granviz.paper.table1 import (DEFAULT_T_END, KYMO_T_MAX, N_LAST, PAPER_TABLE2, QUANTITIES,
+                                  TRANSIENT_ALLOWANCE, default_t_end, plan_runs)
+from granviz.paper.table2 import compare_with_paper, transient_time
+from granviz.runs.campaign import ensure_run, run_all
 from granviz.runs.runfile import RunFile
 from granviz.runs.runner import run_to_file
+from granviz.runs.sampling import DT_SAMPLE
 from sim import SimParams
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
