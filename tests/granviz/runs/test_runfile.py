@@ -14,8 +14,16 @@ import numpy as np
 import pytest
 
 import granviz
-from granviz.runs.runfile import (CHUNK_BYTES, SCHEMA, SCHEMA_VERSION, RunFile, RunFileError,
-                             RunWriter, mdanalysis_universe, open_run)
+from granviz.runs.runfile import (
+    CHUNK_BYTES,
+    SCHEMA,
+    SCHEMA_VERSION,
+    RunFile,
+    RunFileError,
+    RunWriter,
+    mdanalysis_universe,
+    open_run,
+)
 from sim import SimParams
 
 N_SLABS, N_BINS = 20, 80

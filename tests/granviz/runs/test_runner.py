@@ -1,6 +1,5 @@
-"""`granviz run` / `granviz analyze` against the real Simulation: kill, resume, bad files."""
+"""The run loop and granviz run: trajectories, crashes, resume, batching (granviz.runs.runner)."""
 
-import json
 import os
 import signal
 import subprocess
@@ -15,7 +14,6 @@ from granviz import cli
 from granviz.analysis.density import kymograph, slab_density
 from granviz.runs.runfile import open_run
 from granviz.runs.runner import run_to_file
-from granviz.runs.sampling import sampling_plan
 from sim import SimParams, Simulation
 
 # The `granviz` console script, run by this interpreter. (``python -m granviz.cli``
@@ -65,15 +63,6 @@ def _wait_for_checkpoint(path, proc, t_min, timeout=120.0):
         except Exception:  # noqa: BLE001 - a file in the middle of a write
             pass
         time.sleep(0.01)
-
-
-def test_sampling_plan_needs_dt_to_divide_the_sampling_interval():
-    plan = sampling_plan(0.05, 0.3, position_every=1.5, flush_every=30.0)
-    assert (plan.sample_every, plan.position_every, plan.flush_every) == (6, 5, 100)
-    with pytest.raises(ValueError, match=r"dt = 0.07 does not divide .* 0.06 or 0.075"):
-        sampling_plan(0.07, 0.3)
-    with pytest.raises(ValueError, match="position_every"):
-        sampling_plan(0.05, 0.3, position_every=1.0)
 
 
 def test_run_stores_the_simulated_trajectory(tmp_path, capsys):
@@ -198,88 +187,10 @@ def test_existing_output_is_kept_without_force(tmp_path, capsys):
         assert rf.params.seed == 1 and rf.params.n == 15
 
 
-@pytest.mark.parametrize("argv,match", [
-    (["--dt", "0.07"], "does not divide"),
-    (["--n", "0"], "SimParams.n"),
-    (["--st", "-1"], "SimParams.st"),
-])
-def test_bad_run_options_are_one_line_errors(tmp_path, capsys, argv, match):
-    code, _, err = _granviz(capsys, "run", "--hydro", "none", "--t-end", "1",
-                            "--out", tmp_path / "y.h5", "--no-progress", *argv)
-    assert code == 2 and match in err and err.count("\n") == 1
-    assert not (tmp_path / "y.h5").exists()
-
-
-def _bad_file(tmp_path, kind):
-    p = tmp_path / f"{kind}.h5"
-    if kind == "text":
-        p.write_text("not hdf5\n")
-    elif kind == "foreign":
-        with h5py.File(p, "w") as f:
-            f["data"] = np.arange(10)
-    elif kind == "truncated":
-        good = tmp_path / "good.h5"
-        run_to_file(SimParams(n=3, hydro="none"), 0.6, good, progress=False)
-        data = good.read_bytes()
-        p.write_bytes(data[: len(data) // 2])
-    return p
-
-
-@pytest.mark.parametrize("kind,match", [("missing", "no such file"),
-                                        ("truncated", "damaged or truncated"),
-                                        ("text", "not an HDF5 file"),
-                                        ("foreign", "not a granviz run file")])
-def test_bad_files_exit_2_with_one_line(tmp_path, capsys, kind, match):
-    p = _bad_file(tmp_path, kind)
-    for argv in (["analyze", p], ["run", "--resume", p, "--no-progress"]):
-        code, out, err = _granviz(capsys, *argv)
-        assert code == 2 and out == ""
-        assert err.count("\n") == 1 and match in err and str(p) in err
-
-
-def test_bad_file_in_a_real_process_has_no_traceback(tmp_path):
-    p = _bad_file(tmp_path, "text")
-    res = subprocess.run(GRANVIZ + ["analyze", str(p)], capture_output=True, text=True,
-                         timeout=60)
-    assert res.returncode == 2
-    assert res.stderr.strip().count("\n") == 0 and "Traceback" not in res.stderr
-    assert res.stderr.startswith("granviz analyze: error:")
-
-
-def test_analyze_json_of_a_rigidly_falling_short_run(tmp_path, capsys):
-    out = tmp_path / "a.h5"
-    assert _granviz(capsys, "run", "--preset", "a", "--hydro", "none", "--t-end", 60,
-                    "--out", out, "--no-progress")[0] == 0
-    code, stdout, err = _granviz(capsys, "analyze", out, "--json")
-    assert code == 0, err
-    r = json.loads(stdout)
-    assert {"V_c", "V_bar", "f_c_over_f0", "f_s_over_f0", "alpha", "alpha_err", "f0",
-            "n_last", "n_samples", "note", "params", "fit_range_over_f0"} <= r.keys()
-    # 201 samples: the largest power of two is 128, and the output says so
-    assert r["n_samples"] == 201 and r["n_last"] == 128 and "128" in r["note"]
-    # St' = 0 without hydrodynamics: every sphere falls at exactly U0, the pattern too
-    assert r["V_bar"] == 1.0
-    assert r["V_c"] == pytest.approx(1.0, rel=0.01)
-    assert r["f0"] == pytest.approx(1 / (128 * 0.3))
-    assert r["f_s_over_f0"] == pytest.approx(128 * 0.3 / 4)  # f_s = V-bar / 4
-    assert r["f_c_over_f0"] == pytest.approx(r["V_c"] * 128 * 0.3 / 80)
-    assert r["params"]["st"] == 0.0 and r["params"]["hydro"] == "none"
-    code, text, _ = _granviz(capsys, "analyze", out)
-    assert code == 0 and "V_c" in text and "alpha" in text and "note:" in text
-
-
-def test_analyze_refuses_a_run_too_short_to_analyse(tmp_path, capsys):
-    out = tmp_path / "s.h5"
-    run_to_file(SimParams(n=5, hydro="none"), 3.0, out, progress=False)
-    code, _, err = _granviz(capsys, "analyze", out)
-    assert code == 2 and "only 11 samples" in err and err.count("\n") == 1
-
-
 def test_batched_loop_writes_the_per_sample_file(tmp_path):
     """Without a callback the loop steps chunks of samples in one compiled
     call; the file is bitwise the one the per-sample loop (taken when a
     callback is given) writes: every dataset, rows, frames and checkpoint."""
-    import h5py
 
     params = SimParams.preset("b", seed=4, n=16)
     seen = []
