@@ -508,7 +508,7 @@ def analyze_series(slab_series, z_kymo_or_kymo, v, lz, dt_sample, slab_height=4.
                    vc_bin=None):
     """V_c, V-bar, f_c/f0, f_s/f0 and alpha of one run (Ichiki 1995, Table II).
 
-    Definitions (DESIGN.md, "Diagnostics"): ``f0 = 1 / (n_last dt_sample)``,
+    Definitions (Ichiki 1995, sec. 3): ``f0 = 1 / (n_last dt_sample)``,
     ``f_c = V_c / Lz`` (return time of the cluster), ``f_s = V-bar /
     slab_height`` (time to cross one slab); alpha is fitted between them on
     the slab-averaged spectrum (:func:`alpha_with_error`).  The kinematic

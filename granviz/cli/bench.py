@@ -1,12 +1,12 @@
 """``granviz bench``: benchmarks that print figures (never timed tests).
 
-``granviz bench core`` - speed of the simulation core (issue 2):
+``granviz bench core`` - speed of the simulation core:
 microseconds per step for none / rpy / sd at N = 30 split into parts, the
 plain numpy way as a ratio, compile time, and simulated time per
 wall-second of paper run (b); ``--dt-check`` adds V-bar against dt.
 
 ``granviz bench --out DIR`` (or ``bench charts --out DIR``) - speed against
-accuracy charts (issue 5), written as PNG + JSON.
+accuracy charts, written as PNG + JSON.
 """
 
 from __future__ import annotations

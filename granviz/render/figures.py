@@ -6,7 +6,7 @@ state, so figures can be made from any thread (the dashboard, the headless
 ``screenshot`` command, the report). Each plotting function takes an optional
 target ``ax`` and returns it.
 
-Conventions (see DESIGN.md): time in a/U0, z in a, frequency in units of
+Conventions (the README's "The model"): time in a/U0, z in a, frequency in units of
 f0 = 1 / (n_samples dt_s), spectra S(f) in arbitrary units.
 Kymographs are arrays of shape ``(n_times, n_z)``: one density profile along
 z per sampled time, as the density module produces them.

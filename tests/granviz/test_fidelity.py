@@ -1,4 +1,4 @@
-"""``auto`` fidelity: cheapest measured settings for an accuracy on V-bar (issue 5).
+"""``auto`` fidelity: cheapest measured settings for an accuracy on V-bar.
 
 The numbers come from the packaged table ``granviz/fidelity_table.json``, a
 copy of ``assets/bench/fidelity.json`` written by ``granviz bench --out

@@ -1,4 +1,4 @@
-"""Event-driven elastic collisions (DESIGN.md, "The model", item 3)."""
+"""Event-driven elastic collisions (elastic hard cores, the README's "The model")."""
 
 import math
 import time

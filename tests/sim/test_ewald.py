@@ -19,7 +19,7 @@ from sim.ewald import (
 BOX = np.array([6.0, 2.0, 80.0])
 
 # One sphere in a cubic cell of side L, RPY Ewald, exact for L >= 2
-# (DESIGN.md, "Published reference values"; Hasimoto's constant 2.8372974794806).
+# (Hasimoto 1959; Beenakker 1986; Hasimoto's constant 2.8372974794806).
 HASIMOTO = 2.8372974794806
 
 
@@ -101,7 +101,7 @@ def test_single_sphere_cubic_cell_exact_for_every_xi(L):
 
 
 def test_single_sphere_reference_numbers():
-    # DESIGN.md: L = 3: 0.2093745515; L = 10: 0.7204590423
+    # Hasimoto (1959) with the RPY self term: L = 3: 0.2093745515; L = 10: 0.7204590423
     assert single_sphere_exact(3.0) == pytest.approx(0.2093745515, abs=1e-10)
     assert single_sphere_exact(10.0) == pytest.approx(0.7204590423, abs=1e-10)
     assert periodic_self_tensor((3.0, 3.0, 3.0))[2, 2] == pytest.approx(0.2093745515, abs=1e-9)

@@ -1,4 +1,4 @@
-"""Where methods fail, and what the product answers instead (issue 5).
+"""Where methods fail, and what the product answers instead.
 
 One test per case of the issue. Each shows the naive method failing (or the
 edge being reached) and checks the product's answer: the right number or a
@@ -87,7 +87,7 @@ def test_lubrication_at_gap_1e12_is_floored_and_finite():
     assert lub_correction(2.0 + 1e-12, 1e-6) == at_floor
     assert lub_correction(2.0 - 1e-3, 1e-6) == at_floor      # even overlapping
     # with the floor at 1e-12 the singular term is resolved: X11A ~ 1/(4 xi)
-    # (Jeffrey & Onishi 1984, eq. 3.17; DESIGN.md)
+    # (Jeffrey & Onishi 1984, eq. 3.17)
     s = 2.0 + 1e-12
     xi = s - 2.0  # 1.0000889e-12 in binary
     d11x, d12x, d11y, d12y = lub_correction(s, 1e-12)
@@ -159,7 +159,8 @@ def test_sd_terminal_velocities_refuse_overlapping_positions():
 # 4. Ewald with an extreme splitting parameter
 # --------------------------------------------------------------------------
 
-# One sphere in a cubic cell, RPY Ewald, exact for L >= 2 (DESIGN.md):
+# One sphere in a cubic cell, RPY Ewald, exact for L >= 2 (Hasimoto 1959;
+# Beenakker 1986):
 # 1 - 2.8372974794806/L + (4 pi/3)/L^3; L = 10 gives 0.7204590423.
 _SINGLE_L10 = 1.0 - 2.8372974794806 / 10.0 + (4.0 * math.pi / 3.0) / 10.0 ** 3
 

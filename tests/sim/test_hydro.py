@@ -1,4 +1,4 @@
-"""Terminal velocities and the Stokesian-dynamics resistance (issue 2)."""
+"""Terminal velocities and the Stokesian-dynamics resistance."""
 
 import math
 

@@ -19,13 +19,13 @@ from sim.lubrication import (
     two_sphere_resistance,
 )
 
-# Published near-contact constants, DESIGN.md (Jeffrey & Onishi 1984, eqs.
+# Published near-contact constants (Jeffrey & Onishi 1984, eqs.
 # 3.17 and 4.15 at lambda = 1): X11A, X12A, Y11A, Y12A.
 JO_CONSTANTS = np.array([0.995419, -0.350153, 0.998317, -0.273652])
 
 
 def design_near_contact(xi):
-    """DESIGN.md's near-contact forms with the published constants."""
+    """Jeffrey & Onishi's near-contact forms with the published constants."""
     lg = math.log(1.0 / xi)
     sx = 1.0 / (4.0 * xi) + 9.0 / 40.0 * lg + 3.0 / 112.0 * xi * lg
     sy = lg / 6.0
@@ -43,7 +43,7 @@ def test_recurrence_reproduces_jo_coefficients():
 
 
 @pytest.mark.parametrize("s, expected", [
-    # DESIGN.md, "Published reference values" (JO 1984)
+    # Jeffrey & Onishi (1984), tables of the A functions
     (2.1, (4.032099, -3.381199, 1.393006, -0.659875)),
     (3.0, (1.368480, -0.670175, 1.092102, -0.297176)),
 ])
@@ -198,7 +198,7 @@ def test_self_image_at_contact():
     # exactly this module's near-contact limit (the singular terms cancel)
     assert cx == pytest.approx(NEAR_CONTACT_A[0] + NEAR_CONTACT_A[1] - (r11x + r12x), abs=1e-12)
     assert cy == pytest.approx(NEAR_CONTACT_A[2] + NEAR_CONTACT_A[3] - (r11y + r12y), abs=1e-12)
-    # DESIGN.md's contact limits 0.995419 - 0.350153 and 0.998317 - 0.273652:
+    # Jeffrey & Onishi's contact limits 0.995419 - 0.350153 and 0.998317 - 0.273652:
     # X within 2e-4 (the published constants are 100-term truncations; the
     # converged X11A + X12A at contact is 0.64514, measured 1.3e-4 below),
     # Y within 2e-5 (measured 4e-6).

@@ -13,7 +13,7 @@ BOX = (6.0, 2.0, 80.0)
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_table_pair_blocks_within_1e6_of_direct_ewald(seed):
-    # issue 2: default max relative error of a pair block <= 1e-6
+    # the table's stated bound: default max relative error of a pair block <= 1e-6
     # (measured 8.6e-8 at spacing 0.1 in the 6 x 2 x 80 cell)
     xz = random_placement(30, BOX, seed)
     assert table_error(BOX, xz, tol=1e-10, spacing=0.1) < 1e-6

@@ -21,7 +21,7 @@ def test_no_overlap_over_long_paper_runs(preset):
     while s.time < 1000.0:
         s.step(200)
         worst = min(worst, s.min_gap())
-    # issue 2: no overlap deeper than 1e-9, ever (checked after every step
+    # no overlap deeper than 1e-9, ever (checked after every step
     # inside the sweep, and here every 200 steps from outside)
     assert s.max_overlap < 1e-9
     assert worst > -1e-9

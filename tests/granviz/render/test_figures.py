@@ -21,7 +21,7 @@ from granviz.render.figures import (
 )
 
 LZ = 80.0
-N_Z = 20                      # 20 slabs of height 4 (DESIGN.md)
+N_Z = 20                      # 20 slabs of height 4 (Ichiki 1995, sec. 3)
 FIT = dict(alpha=-1.47, alpha_err=0.03, intercept=2.0, f_lo=8.0, f_hi=350.0)
 
 
