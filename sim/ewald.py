@@ -60,7 +60,6 @@ __all__ = [
     "periodic_pair_remainder",
     "periodic_self_tensor",
     "periodic_mobility",
-    "periodic_mobility_numpy",
     "rpy_far",
     "rpy_overlap_correction",
 ]
@@ -834,84 +833,3 @@ def periodic_mobility(positions, box, tol=1e-10, xi=None):
     pos = np.mod(pos, b)
     self_t = _self_from(b, xi_, r_cut, kidx, kten)
     return _assemble(pos, b, xi_, r_cut, kidx, kten, self_t)
-
-
-# --------------------------------------------------------------------------
-# the plain way (numpy peer for tests and the benchmark)
-# --------------------------------------------------------------------------
-
-def _tensor_np(a, b, v):
-    """a I + b v_hat v_hat for stacks: a, b (...,), v (..., 3) -> (..., 3, 3)."""
-    r2 = np.sum(v * v, axis=-1)
-    outer = v[..., :, None] * v[..., None, :] / r2[..., None, None]
-    return a[..., None, None] * np.eye(3) + b[..., None, None] * outer
-
-
-def periodic_mobility_numpy(positions, box, tol=1e-10, xi=None):
-    """:func:`periodic_mobility` computed the plain way: vectorised numpy, no numba.
-
-    Same parameters and result (to rounding). Sums Beenakker's (1986)
-    real-space terms over a box of lattice vectors masked to r < r_cut, the
-    reciprocal terms over the full k ball with cos(k . d), and the RPY
-    overlap correction for every image closer than 2, each directly from its
-    closed form. Memory grows like N^2 times the number of images: meant for
-    small N (tests, benchmark peer).
-    """
-    pos = _check_points("positions", positions)
-    b = _check_box(box)
-    xi_, r_cut, k_cut = ewald_parameters(b, tol, xi)
-    pos = np.mod(pos, b)
-    n = pos.shape[0]
-    volume = float(np.prod(b))
-
-    reach = max(r_cut, 2.0)
-    nmax = np.ceil((reach + b / 2) / b).astype(int)
-    grids = [np.arange(-m, m + 1) for m in nmax]
-    lat = np.stack(np.meshgrid(*grids, indexing="ij"), axis=-1).reshape(-1, 3) * b
-
-    g = 2.0 * np.pi / b
-    mk = [np.arange(-int(k_cut / gi), int(k_cut / gi) + 1) for gi in g]
-    kv = np.stack(np.meshgrid(*mk, indexing="ij"), axis=-1).reshape(-1, 3) * g
-    kn = np.sqrt(np.sum(kv * kv, axis=1))
-    keep = (kn > 0) & (kn < k_cut)
-    kv, kn = kv[keep], kn[keep]
-    kt = _tensor_np(_recip_weight_np(kn, xi_, volume), -_recip_weight_np(kn, xi_, volume), kv)
-
-    def real_part(dvec, exclude_origin):
-        rv = dvec[:, None, :] + lat[None, :, :]
-        r = np.sqrt(np.sum(rv * rv, axis=-1))
-        mask = r < r_cut
-        if exclude_origin:
-            mask &= r > 0
-        rs = np.where(mask, r, 1.0)
-        a, bb = _real_coeffs_np(rs, xi_)
-        t = _tensor_np(np.where(mask, a, 0.0), np.where(mask, bb, 0.0),
-                       np.where(mask[..., None], rv, 1.0))
-        return t.sum(axis=1)
-
-    def recip_part(dvec):
-        c = np.cos(dvec @ kv.T)
-        return np.einsum("mq,qij->mij", c, kt)
-
-    m0 = 1.0 - 6.0 * xi_ / _SQRT_PI + 40.0 * xi_ ** 3 / (3.0 * _SQRT_PI)
-    zero = np.zeros((1, 3))
-    self_t = m0 * np.eye(3) + real_part(zero, True)[0] + recip_part(zero)[0]
-
-    mob = np.zeros((3 * n, 3 * n))
-    for i in range(n):
-        mob[3 * i:3 * i + 3, 3 * i:3 * i + 3] = self_t
-    iu, ju = np.triu_indices(n, 1)
-    if iu.size:
-        d = _wrap_min_image(pos[iu] - pos[ju], b)
-        pt = real_part(d, False) + recip_part(d)
-        rv = d[:, None, :] + lat[None, :, :]
-        r = np.sqrt(np.sum(rv * rv, axis=-1))
-        close = r < 2.0
-        rs = np.where(close, r, 1.0)
-        a = np.where(close, (1 - 9 * rs / 32) - (0.75 / rs + 0.5 / rs ** 3), 0.0)
-        bb = np.where(close, 3 * rs / 32 - (0.75 / rs - 1.5 / rs ** 3), 0.0)
-        pt += _tensor_np(a, bb, np.where(close[..., None], rv, 1.0)).sum(axis=1)
-        for q, (i, j) in enumerate(zip(iu, ju)):
-            mob[3 * i:3 * i + 3, 3 * j:3 * j + 3] = pt[q]
-            mob[3 * j:3 * j + 3, 3 * i:3 * i + 3] = pt[q].T
-    return mob

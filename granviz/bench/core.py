@@ -19,6 +19,8 @@ import numpy as np
 
 from sim import SimParams, Simulation
 
+from granviz.bench.ewald_numpy import plain_terminal_velocities
+
 
 def _median_us(fn, repeats):
     ts = []
@@ -60,61 +62,6 @@ def step_breakdown(hydro, n=30, steps=400, repeats=5, seed=0, st=10.0, warm=200)
     for k, v in parts.items():
         out[k] = 1e6 * float(np.median(v))
     return out
-
-
-def plain_terminal_velocities(positions, box, hydro="sd", r_lub=4.0, gap_min=1e-6, tol=1e-10):
-    """The plain way: direct numpy Ewald sum, numpy inverse and solve.
-
-    The same model as :class:`sim.hydro.HydroModel`, written as a reader
-    would first write it (no table, no numba, a Python loop over pairs for
-    the lubrication), used as the benchmark's reference and peer.
-    """
-    from sim import ewald
-    from sim.lubrication import rpy_inverse_scalars, two_sphere_resistance
-
-    n = len(positions)
-    m3 = ewald.periodic_mobility_numpy(positions, box, tol=tol)
-    idx = np.ravel(np.column_stack([3 * np.arange(n), 3 * np.arange(n) + 2]))
-    m = m3[np.ix_(idx, idx)]
-    f = np.zeros(2 * n)
-    f[1::2] = -1.0
-    if hydro == "rpy":
-        return (m @ f).reshape(n, 2)
-    r = np.linalg.inv(m)
-    lx, ly, lz = box
-    ky = int(math.floor(r_lub / ly))
-    shifts = [(sx * lx, k * ly, sz * lz) for sx in (-1, 0, 1) for sz in (-1, 0, 1)
-              for k in range(-ky, ky + 1)]
-
-    def blocks(s, nvec):
-        x11, x12, y11, y12 = two_sphere_resistance(max(s, 2.0 + gap_min))
-        i11, i12, j11, j12 = rpy_inverse_scalars(max(s, 2.0 + gap_min))
-        nn = np.outer(nvec, nvec)
-        eye = np.eye(3)
-        a11 = (x11 - i11) * nn + (y11 - j11) * (eye - nn)
-        a12 = (x12 - i12) * nn + (y12 - j12) * (eye - nn)
-        return a11[np.ix_([0, 2], [0, 2])], a12[np.ix_([0, 2], [0, 2])]
-
-    for i in range(n):
-        for sh in shifts:
-            s = math.sqrt(sh[0] ** 2 + sh[1] ** 2 + sh[2] ** 2)
-            if 0 < s < r_lub:
-                a11, a12 = blocks(max(s, 2.0 + 1e-12), np.array(sh) / s)
-                r[2 * i:2 * i + 2, 2 * i:2 * i + 2] += a11 + a12
-        for j in range(i + 1, n):
-            d0 = positions[i] - positions[j]
-            d0[0] -= lx * round(d0[0] / lx)
-            d0[2] -= lz * round(d0[2] / lz)
-            for sh in shifts:
-                d = d0 + sh
-                s = float(np.linalg.norm(d))
-                if s < r_lub:
-                    a11, a12 = blocks(s, d / s)
-                    r[2 * i:2 * i + 2, 2 * i:2 * i + 2] += a11
-                    r[2 * j:2 * j + 2, 2 * j:2 * j + 2] += a11
-                    r[2 * i:2 * i + 2, 2 * j:2 * j + 2] += a12
-                    r[2 * j:2 * j + 2, 2 * i:2 * i + 2] += a12
-    return np.linalg.solve(r, f).reshape(n, 2)
 
 
 def plain_ratio(hydro, n=30, repeats=3, seed=0):

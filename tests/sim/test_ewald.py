@@ -5,10 +5,10 @@ import math
 import numpy as np
 import pytest
 
+from granviz.bench.ewald_numpy import periodic_mobility_numpy
 from sim.ewald import (
     ewald_parameters,
     periodic_mobility,
-    periodic_mobility_numpy,
     periodic_pair_remainder,
     periodic_pair_tensors,
     periodic_self_tensor,
