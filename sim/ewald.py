@@ -1,6 +1,6 @@
 """Periodic Rotne-Prager-Yamakawa mobility by Beenakker's Ewald sum.
 
-The far field of the simulation core. Units (DESIGN.md): length in the
+The far field of the simulation core. Units: length in the
 sphere radius a = 1, mobility in 1/(6 pi mu a), so the free single-sphere
 mobility is 1.
 

@@ -2,7 +2,8 @@
 
 Units: lengths in the sphere radius a, s = r/a the centre distance, resistance
 in 6 pi mu a (the isolated sphere has X11A = Y11A = 1). Only the translational
-A functions enter the force-only Stokesian dynamics of DESIGN.md.
+A functions enter the force-only Stokesian dynamics (Brady & Bossis 1988,
+rotation neglected; :mod:`sim.resistance`).
 
 Three layers:
 
@@ -29,7 +30,7 @@ Notes on the series (measured with this module; see the tests):
   240 terms: 2e-14) but slowly at contact: the contact constants of 200
   terms are good to ~1e-5.
 - The published near-contact constants (0.995419, 0.350153, 0.998317,
-  0.273652; DESIGN.md) are the 100-term truncations of exactly this sum
+  0.273652; Jeffrey & Onishi 1984) are the 100-term truncations of exactly this sum
   (summed to M = 100 as in Townsend's 2018 scripts they come out to all six
   digits). With 200 to 300 terms the sums settle at 0.995356-0.995361 and
   0.350218-0.350221 for X, 0.998321-0.998325 and 0.273660-0.273664 for Y.
@@ -282,7 +283,7 @@ def _near_contact_constants(b_x, b_y):
 
 @njit(cache=True, inline="always")
 def _rpy_inverse(s):
-    """Inverse two-sphere RPY mobility (DESIGN.md), s >= 2, units 6 pi mu a."""
+    """Inverse two-sphere RPY mobility (Rotne & Prager 1969), s >= 2, units 6 pi mu a."""
     s2 = s * s
     s3 = s2 * s
     s6 = s3 * s3
@@ -438,7 +439,7 @@ def near_contact_resistance(s):
 def rpy_inverse_scalars(s):
     """Scalars of the inverse two-sphere Rotne-Prager-Yamakawa mobility.
 
-    DESIGN.md: XA11 = 4 s^6/Dx, XA12 = -2 s^3 (3 s^2 - 2)/Dx,
+    Inverse of the two-sphere RPY mobility: XA11 = 4 s^6/Dx, XA12 = -2 s^3 (3 s^2 - 2)/Dx,
     Dx = 4 s^6 - (3 s^2 - 2)^2; YA11 = 16 s^6/Dy, YA12 = -4 s^3 (3 s^2 + 2)/Dy,
     Dy = 16 s^6 - 9 s^4 - 12 s^2 - 4: the inverse of [[1, x], [x, 1]] with the
     RPY pair mobilities x = 3/(2s) - 1/s^3 and 3/(4s) + 1/(2s^3). This is the
@@ -583,7 +584,8 @@ def self_image_correction(s):
     """Lubrication correction of a sphere and its own periodic image.
 
     The two move together, so only (X11A + X12A) - (XA11 + XA12) and the
-    same for Y enter (DESIGN.md, "Known pitfalls"). The singular terms
+    same for Y enter: each term alone is singular at the self-image's
+    contact gap 0 (inf or NaN), their sum is finite. The singular terms
     (1/xi, ln(1/xi), xi ln(1/xi)) cancel analytically between 11 and 12 and
     are never evaluated: for xi = s - 2 >= XI_JOIN the two tabulated smooth
     remainders are added, below the near-contact constants and slopes,

@@ -1,4 +1,4 @@
-"""Random non-overlapping initial placement of a monolayer (DESIGN.md item 4).
+"""Random non-overlapping initial placement of a monolayer (zero velocities, from a seed).
 
 Random sequential addition of discs of radius 1 in the periodic x-z plane
 from a seeded generator. A configuration denser than the densest packing

@@ -1,7 +1,7 @@
 """Stokesian-dynamics resistance: far-field mobility inverse plus lubrication.
 
-Brady & Bossis (1988), force version with rotation neglected (DESIGN.md,
-"The model", item 1, level ``sd``):
+Brady & Bossis (1988), force version with rotation neglected (the
+hydrodynamic level ``sd``):
 
     R = M^-1 + sum over pairs (periodic images included, r < r_lub) of
         [R2B_exact(r) - R2B_inf(r)],
