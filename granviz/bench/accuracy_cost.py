@@ -263,22 +263,20 @@ def _table_setup_seconds(box, tol, spacing):
 
 
 def _long_run(params, t_skip, n_samples):
-    """Slab series, heights and z-velocities of one run sampled every 0.3 a/U0."""
+    """Slab series, heights and z-velocities of one run on the paper's sampling grid."""
     from granviz.analysis.density import slab_density
+    from granviz.runs.sampling import SamplingGrid
 
+    grid = SamplingGrid()
     s = Simulation(params)
     s.run(t_skip)
-    every = max(1, int(round(DT_SAMPLE / params.dt)))
-    z = np.empty((n_samples, params.n))
-    vz = np.empty((n_samples, params.n))
     t0 = time.perf_counter()
-    for i in range(n_samples):
-        s.step(every)
-        z[i] = s.positions[:, 2]
-        vz[i] = s.velocities[:, 2]
+    res = s.step_sampled(n_samples, grid.plan(params.dt).sample_every)
     wall = time.perf_counter() - t0
+    z = res["positions"][:, :, 2]
+    vz = res["velocities"][:, :, 2]
     lz = params.box[2]
-    return slab_density(z, lz, n_slabs=20, rule="count"), z, vz, wall
+    return slab_density(z, lz, n_slabs=grid.n_slabs, rule=grid.slab_rule), z, vz, wall
 
 
 def _alpha_runs(rows, labels, seeds, t_skip, n_samples):

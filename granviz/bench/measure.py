@@ -24,6 +24,7 @@ import time
 import numpy as np
 
 from granviz.checks import json_safe
+from granviz.runs.sampling import DT_SAMPLE
 from sim import SimParams, Simulation
 
 __all__ = ["COST_DT", "DT_SAMPLE", "SCENE", "Yardstick", "interleaved_seconds", "log",
@@ -31,8 +32,6 @@ __all__ = ["COST_DT", "DT_SAMPLE", "SCENE", "Yardstick", "interleaved_seconds", 
 
 #: Costs are per this much simulated time (a/U0): per step at dt = 0.05.
 COST_DT = 0.05
-#: Sampling interval of the observables, a/U0 (Ichiki 1995: 0.3).
-DT_SAMPLE = 0.3
 #: Paper run the charts measure in (Table I, run (b): N = 30, St' = 10).
 SCENE = "b"
 

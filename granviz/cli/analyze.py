@@ -14,13 +14,12 @@ import json
 import math
 
 
+from granviz.analysis.spectra import N_LAST
 from granviz.checks import json_safe
 from granviz.cli.args import CommandError
 
 HELP = "print V_c, V-bar, f_c/f0, f_s/f0 and alpha of a run file"
 
-#: The paper's spectrum length (Ichiki 1995, sec. 3).
-N_PAPER = 16384
 #: Fewest samples analysed (a shorter run is an error).
 MIN_SAMPLES = 64
 
@@ -29,7 +28,7 @@ def add_arguments(p):
     p.add_argument("file", metavar="FILE.h5", help="run file written by `granviz run`")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.add_argument("--n-last", type=int, default=None, metavar="N",
-                   help=f"samples used (even; default {N_PAPER}, or the largest power of two "
+                   help=f"samples used (even; default {N_LAST}, or the largest power of two "
                         "available in a shorter run)")
     p.add_argument("--window", default="triangular",
                    choices=("triangular", "parzen-cubic", "bartlett-nr2", "hann", "none"),
@@ -52,16 +51,16 @@ def choose_n_last(n_samples, requested=None):
             raise CommandError(f"--n-last {requested} but the file holds {n_samples} samples")
         if requested < 4 or requested % 2:
             raise CommandError(f"--n-last must be even and >= 4, got {requested}")
-        return requested, ("" if requested == N_PAPER else
+        return requested, ("" if requested == N_LAST else
                            f"spectrum over the last {requested} samples (--n-last), "
-                           f"not the paper's {N_PAPER}")
-    if n_samples >= N_PAPER:
-        return N_PAPER, ""
+                           f"not the paper's {N_LAST}")
+    if n_samples >= N_LAST:
+        return N_LAST, ""
     if n_samples < MIN_SAMPLES:
         raise CommandError(f"the run has only {n_samples} samples; analysis needs at least "
-                           f"{MIN_SAMPLES} (the paper uses {N_PAPER})")
+                           f"{MIN_SAMPLES} (the paper uses {N_LAST})")
     n = 1 << (int(n_samples).bit_length() - 1)
-    return n, (f"only {n_samples} samples (< {N_PAPER}): spectrum, V_c and V-bar over the "
+    return n, (f"only {n_samples} samples (< {N_LAST}): spectrum, V_c and V-bar over the "
                f"last {n} (largest power of two); f0 and f/f0 are not the paper's")
 
 

@@ -24,6 +24,7 @@ import os
 
 import numpy as np
 
+from granviz.analysis.spectra import N_LAST
 from granviz.runs.campaign import RunSpec
 from granviz.runs.sampling import DT_SAMPLE
 
@@ -54,8 +55,6 @@ RUN_LABELS = ("a", "b", "c", "d", "e")
 QUANTITIES = ("V_c", "V_bar", "f_c_over_f0", "f_s_over_f0", "alpha")
 
 
-#: Samples of the spectrum ("the last 16384 time series", sec. 3).
-N_LAST = 16384
 
 
 #: Length of the Fig. 1 kymographs, a/U0 ("the first 6000 scaled time").

@@ -19,10 +19,12 @@ import tempfile
 
 import numpy as np
 
+from granviz.analysis.spectra import N_LAST
+
 __all__ = ["simulate", "spectrum_of_run", "three_panel_figure_of_run", "three_panel_png"]
 
 MIN_SAMPLES = 256
-MAX_SAMPLES = 16384
+MAX_SAMPLES = N_LAST  # the paper's spectrum length
 VC_ROWS = 2048
 
 
