@@ -27,7 +27,9 @@ plain arrays:
   along z (how sharp or broad the clusters are), from a kymograph;
 - :func:`uniformity_index` -- the slab-count variance across slabs over
   that of independent uniform positions (binomial), the measure of "the
-  uniform state is unstable".
+  uniform state is unstable";
+- :func:`pattern_persistence` -- how long the density pattern keeps its
+  shape while it moves (steady against unsteady waves).
 
 :func:`measure_run` reads a run file (:func:`granviz.runs.runfile.open_run`)
 and returns all of them for it.
@@ -51,7 +53,7 @@ __all__ = ["LINK_GAP", "LIFETIME_LEVEL", "cluster_labels", "largest_cluster",
            "largest_cluster_fraction", "internal_motion", "cluster_lifetime",
            "membership_autocorrelation", "horizontal_velocity_variance", "collision_rate",
            "overlap_depths", "overlap_histogram", "density_correlation_length",
-           "uniformity_index", "measure_run"]
+           "uniformity_index", "pattern_persistence", "PERSISTENCE_LEVEL", "measure_run"]
 
 #: Surface gap (a) below which two spheres belong to one cluster (the gap
 #: named in the claims: spheres closer than a fifth of a radius).
@@ -60,6 +62,15 @@ LINK_GAP = 0.2
 #: Level at which the membership autocorrelation has decayed: the lifetime
 #: is the lag where it first falls below 1/e.
 LIFETIME_LEVEL = math.exp(-1.0)
+
+#: Level of the co-moving profile correlation below which the density
+#: pattern counts as changed (:func:`pattern_persistence`).
+PERSISTENCE_LEVEL = 0.5
+
+#: Height over which kymographs are smoothed before their pattern is
+#: followed, a: the slab height, as for V_c in Table II
+#: (:func:`granviz.analysis.spectra.analyze_series`).
+PATTERN_SMOOTHING = 4.0
 
 
 # ---------------------------------------------------------------------------
@@ -567,6 +578,66 @@ def uniformity_index(slab_counts, n_spheres):
     return float(np.mean(s.var(axis=1)) / (n_spheres * p * (1.0 - p)))
 
 
+def pattern_persistence(kymo, bin_height, dt_sample, level=PERSISTENCE_LEVEL,
+                        smoothing=PATTERN_SMOOTHING, max_lag=None):
+    """Time over which the moving density pattern keeps its shape, a/U0.
+
+    The kymograph is smoothed over ``smoothing`` (as for V_c) and followed
+    by :func:`granviz.analysis.density.cluster_speed_detail`: at each lag of
+    its geometric grid the peak of the normalised cross-correlation of
+    profiles ``t`` and ``t + lag`` (the pattern shifted by its own motion).
+    The persistence is the lag at which that peak first falls below
+    ``level`` (linear interpolation between grid lags); ``inf`` when it
+    stays above up to ``max_lag``.  A steady wave keeps a peak near 1; an
+    unsteady one loses it within a few return times.
+
+    Parameters
+    ----------
+    kymo : array_like, shape (T, n_bins)
+        Density along z against time.
+    bin_height : float
+        Bin height, a.
+    dt_sample : float
+        Time between rows, a/U0.
+    level : float
+        Correlation level in (0, 1).
+    smoothing : float
+        Smoothing height, a.
+    max_lag : int, optional
+        Largest lag in rows (default T // 2).
+
+    Returns
+    -------
+    float
+        a/U0, or inf; NaN for a constant kymograph.
+    """
+    from granviz.analysis.density import cluster_speed_detail, smooth_kymograph
+
+    kk = finite_array(kymo, "kymo", (2,))
+    h = positive_float(bin_height, "bin_height")
+    dt = positive_float(dt_sample, "dt_sample")
+    if not (isinstance(level, (int, float)) and 0 < level < 1):
+        raise ValueError(f"level must lie in (0, 1), got {level!r}")
+    if kk.shape[0] < 3:
+        raise ValueError(f"kymo needs at least 3 rows, got {kk.shape[0]}")
+    max_lag = max(1, kk.shape[0] // 2) if max_lag is None else max_lag
+    det = cluster_speed_detail(smooth_kymograph(kk, h, smoothing), h, dt, max_lag=max_lag,
+                               n_lags=48, min_corr=0.0)
+    lags = np.asarray(det["all_lags"], dtype=float)
+    c = np.asarray(det["all_peak_corr"], dtype=float)
+    if c.size == 0:
+        return math.nan
+    below = np.flatnonzero(c < level)
+    if below.size == 0:
+        return math.inf
+    k = int(below[0])
+    if k == 0:
+        # already changed at the first lag: interpolate from C(0) = 1
+        return float(lags[0] * (1.0 - level) / (1.0 - c[0]) * dt)
+    frac = (c[k - 1] - level) / (c[k - 1] - c[k])
+    return float((lags[k - 1] + frac * (lags[k] - lags[k - 1])) * dt)
+
+
 # ---------------------------------------------------------------------------
 # one run file
 
@@ -597,6 +668,10 @@ def measure_run(path, t_start=None, gap=LINK_GAP):
         ``v_bar`` (mean of the sample series, U0);
         ``uniformity_index`` (count rule slabs, else NaN);
         ``density_correlation_length`` (a);
+        ``V_c`` (U0: the pattern's downward speed,
+        :func:`granviz.analysis.density.cluster_speed` on the kymograph
+        smoothed over :data:`PATTERN_SMOOTHING`, as in Table II);
+        ``pattern_persistence`` (a/U0, :func:`pattern_persistence`);
         ``overlap`` (:func:`overlap_histogram` of the frames, wall included);
         ``contact`` (the run's contact mode, "exact" when the parameters
         have none).
@@ -636,6 +711,14 @@ def measure_run(path, t_start=None, gap=LINK_GAP):
     motion = (internal_motion(pos, vel, box, gap=g) if np.all(vb_frames > 0)
               else np.full(len(ft), np.nan))
     lz = float(box[2])
+    from granviz.analysis.density import cluster_speed, smooth_kymograph
+    bin_h = lz / kymo.shape[1]
+    dt_s = float(sampling["dt_sample"])
+    if kymo.shape[0] >= 3:
+        v_c = cluster_speed(smooth_kymograph(kymo, bin_h, PATTERN_SMOOTHING), bin_h, dt_s)
+        persist = pattern_persistence(kymo, bin_h, dt_s)
+    else:
+        v_c = persist = math.nan
     return {
         "path": str(path), "params": params, "t_start": float(ft[0]), "t_last": t_last,
         "n_frames": int(len(ft)), "dt_frame": dt_frame, "gap": g,
@@ -650,7 +733,8 @@ def measure_run(path, t_start=None, gap=LINK_GAP):
         "v_bar": float(np.mean(vbar)),
         "uniformity_index": (uniformity_index(slab, n) if sampling.get("slab_rule") == "count"
                              else math.nan),
-        "density_correlation_length": density_correlation_length(kymo, lz / kymo.shape[1]),
+        "density_correlation_length": density_correlation_length(kymo, bin_h),
+        "V_c": v_c, "pattern_persistence": persist,
         "overlap": overlap_histogram(overlap_depths(pos, box, wall)),
         "contact": str(getattr(params, "contact", "exact")),
     }

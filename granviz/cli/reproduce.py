@@ -5,6 +5,9 @@ Runs the paper's runs in parallel, each seed into its own run file in
 command can be stopped and restarted at any time), then writes
 ``report.html`` (self-contained) and ``table2.json`` there and prints the
 table. See :mod:`granviz.paper.reproduce` for the run length and error bars.
+With ``--claims`` it also runs and measures the paper's claims beyond Table
+II (:func:`granviz.paper.claims.run_claims`, resumable in the same way) and
+adds their section to the report.
 """
 
 from __future__ import annotations
@@ -37,6 +40,10 @@ def add_arguments(p):
     p.add_argument("--n-last", type=int, default=None, metavar="N",
                    help="samples of the spectrum (default 16384; a shorter run uses the "
                         "largest power of two it holds and is flagged as not the paper's)")
+    p.add_argument("--claims", action="store_true",
+                   help="also measure the paper's claims beyond Table II (more runs: St' = 30, "
+                        "300, 1000 and a wall run); writes claims.json, claims.md and a Claims "
+                        "section in report.html (needs --seeds >= 3)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -68,6 +75,8 @@ def display_command(args):
         words += ["--runs", args.runs]
     if args.n_last is not None:
         words += ["--n-last", str(args.n_last)]
+    if getattr(args, "claims", False):
+        words += ["--claims"]
     return " ".join(shlex.quote(w) for w in words)
 
 
@@ -76,6 +85,8 @@ def main(args):
     from granviz.paper.reproduce import reproduce
     from granviz.runs.runfile import RunFileError
 
+    if args.claims and args.seeds < 3:
+        raise CommandError(f"--claims needs --seeds >= 3 (errors over seeds), got {args.seeds}")
     try:
         out = reproduce(args.out, runs=args.runs, seeds=args.seeds, t_end=args.t_end,
                         workers=args.workers, hydro=args.hydro, dt=args.dt,
@@ -85,4 +96,17 @@ def main(args):
         raise CommandError(str(exc)) from None
     print(table2_markdown(out["table"]))
     print(f"wrote {out['report']} and {out['table_path']}")
+    if args.claims:
+        from granviz.paper.claims import run_claims
+        from granviz.paper.report import insert_section
+        try:
+            cl = run_claims(args.out, seeds=args.seeds, t_end=args.t_end, workers=args.workers,
+                            hydro=args.hydro, dt=args.dt, progress=not args.no_progress,
+                            commands=[display_command(args)])
+        except (ValueError, RunFileError) as exc:
+            raise CommandError(str(exc)) from None
+        insert_section(out["report"], cl["html"])
+        for r in cl["records"]:
+            print(f"{r.id}: {r.verdict}")
+        print(f"wrote {cl['paths']['json']} and {cl['paths']['md']}; Claims in {out['report']}")
     return 0

@@ -14,7 +14,7 @@ import math
 import os
 
 __all__ = ["format_value", "table2_rows", "table2_markdown", "variants_markdown", "report_html",
-           "write_report"]
+           "write_report", "insert_section"]
 
 _NAMES = {"V_c": "V_c (U0)", "V_bar": "V-bar (U0)", "f_c_over_f0": "f_c / f0",
           "f_s_over_f0": "f_s / f0", "alpha": "alpha"}
@@ -342,6 +342,36 @@ def report_html(table, figures=None, commands=None, title=None):
 def write_report(path, table, figures=None, commands=None, title=None):
     """Write :func:`report_html` to ``path`` (atomically); returns ``path``."""
     text = report_html(table, figures, commands=commands, title=title)
+    tmp = os.fspath(path) + ".tmp"
+    with open(tmp, "w", encoding="utf-8") as fh:
+        fh.write(text)
+    os.replace(tmp, path)
+    return path
+
+
+def insert_section(path, section_html, section_id="claims"):
+    """Put ``section_html`` into the written report ``path``, before its Commands.
+
+    ``section_html`` must be one ``<section id='<section_id>'>...</section>``
+    (as :func:`granviz.paper.claims.claims_html` gives); a section with that
+    id already in the file is replaced, so running again does not add a
+    second copy.  Written atomically; returns ``path``.
+    """
+    import re
+
+    start = f"<section id='{section_id}'>"
+    if not section_html.lstrip().startswith(start):
+        raise ValueError(f"section_html must start with {start!r}")
+    with open(path, encoding="utf-8") as fh:
+        text = fh.read()
+    text = re.sub(re.escape(start) + r".*?</section>\n?", "", text, flags=re.S)
+    for anchor in ("<h2>Commands</h2>", "<p class=note>granviz ", "</body>"):
+        i = text.find(anchor)
+        if i >= 0:
+            break
+    else:
+        raise ValueError(f"{path} is not a granviz report (no </body>)")
+    text = text[:i] + section_html.strip() + "\n" + text[i:]
     tmp = os.fspath(path) + ".tmp"
     with open(tmp, "w", encoding="utf-8") as fh:
         fh.write(text)

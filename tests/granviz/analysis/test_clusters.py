@@ -273,3 +273,25 @@ def test_measure_run_on_a_real_run_file(tmp_path):
     assert m["contact"] == "exact"
     with pytest.raises(ValueError, match="needs at least 2"):
         measure_run(path, t_start=59.0)
+
+
+def test_pattern_persistence_of_a_rigid_and_of_a_changing_pattern():
+    from granviz.analysis.clusters import pattern_persistence
+
+    n_bins, t_n = 80, 400
+    z = np.arange(n_bins) + 0.5
+    rigid = np.stack([np.exp(-0.5 * ((z - (60.0 - 0.2 * t) % 80) / 3.0) ** 2)
+                      for t in range(t_n)])
+    # a moving bump keeps its shape: the co-moving correlation stays near 1
+    assert pattern_persistence(rigid, 1.0, 0.3) == math.inf
+    rng = np.random.default_rng(0)
+    noise = rng.random((t_n, n_bins))
+    # fresh noise every row: changed after one row (0.3 a/U0) or less
+    assert pattern_persistence(noise, 1.0, 0.3) <= 0.3
+    # a bump that fades out and back in with period 60 rows: the correlation of rows
+    # half a period apart is low, so persistence is below 30 rows
+    amp = np.cos(2 * np.pi * np.arange(t_n) / 60.0)[:, None]
+    fading = amp * rigid + 0.01 * rng.random((t_n, n_bins))
+    assert pattern_persistence(fading, 1.0, 0.3) < 30 * 0.3
+    with pytest.raises(ValueError, match="at least 3 rows"):
+        pattern_persistence(rigid[:2], 1.0, 0.3)
