@@ -62,8 +62,8 @@ __all__ = ["VERDICTS", "CLAIM_IDS", "PAPER_WORDS", "Claim", "FROZEN_FRACTION", "
            "uniform_baseline", "frozen_verdict", "a_frozen_exact_record",
            "a_frozen_paper_records", "bc_broad_record", "n60_frozen_record",
            "d_unsteady_record", "wall_larger_st_record", "uniform_unstable_record",
-           "kinematic_wave_record", "plan_claim_runs", "claims_markdown", "claims_html",
-           "claims_figures", "write_claims", "run_claims"]
+           "kinematic_wave_record", "CLAIM_RUNS", "plan_claim_runs", "build_records",
+           "claims_markdown", "claims_html", "claims_figures", "write_claims", "run_claims"]
 
 #: Verdicts a record may carry.
 VERDICTS = ("holds", "fails", "partly")
@@ -912,7 +912,29 @@ def kinematic_wave_record(curve, runs_vc):
 # ---------------------------------------------------------------------------
 # the runs
 
-def plan_claim_runs(out_dir, seeds=3, hydro="sd", dt=None, first_seed=0):
+#: Runs (labels of :func:`plan_claim_runs`) each claim that runs now needs.
+CLAIM_RUNS = {
+    "a_frozen_exact": ("a",),
+    "bc_broad": ("a", "b", "c"),
+    "d_unsteady": ("b", "d"),
+    "wall_larger_st": ("wall_st10", "b", "st30", "c", "st300", "st1000"),
+    "uniform_unstable": ("a", "b", "c", "d", "e"),
+    "kinematic_wave": ("a", "b", "c", "d"),
+}
+
+
+def _claims_list(claims):
+    if claims is None:
+        return list(CLAIM_RUNS)
+    claims = [claims] if isinstance(claims, str) else list(claims)
+    bad = [c for c in claims if c not in CLAIM_RUNS]
+    if bad or not claims:
+        raise ValueError(f"claims must be among {', '.join(CLAIM_RUNS)}, got "
+                         f"{', '.join(map(str, bad)) or 'none'}")
+    return [c for c in CLAIM_RUNS if c in claims]
+
+
+def plan_claim_runs(out_dir, seeds=3, hydro="sd", dt=None, first_seed=0, claims=None):
     """The runs of the claims that run with the exact model.
 
     Runs (a)-(e) are :func:`granviz.paper.table1.plan_runs` (the same files
@@ -920,11 +942,22 @@ def plan_claim_runs(out_dir, seeds=3, hydro="sd", dt=None, first_seed=0):
     30, 300, 1000 at N = 30 without a wall (labels ``st30`` ...) and St' =
     10 with the wall (``wall_st10``).
 
+    Parameters
+    ----------
+    out_dir : str or os.PathLike
+    seeds : int
+    hydro : {"none", "rpy", "sd"}
+    dt : float, optional
+    first_seed : int
+    claims : sequence of str, optional
+        Only the runs these claims need (:data:`CLAIM_RUNS`; default all).
+
     Returns
     -------
     dict
         ``label -> list of RunSpec``.
     """
+    wanted = {lab for c in _claims_list(claims) for lab in CLAIM_RUNS[c]}
     from sim import SimParams
 
     from granviz.paper.table1 import plan_runs
@@ -944,7 +977,7 @@ def plan_claim_runs(out_dir, seeds=3, hydro="sd", dt=None, first_seed=0):
             name = f"{label}_{p.hydro}_dt{p.dt:g}_seed{seed}.h5"
             specs.setdefault(label, []).append(RunSpec(label, seed, p,
                                                        os.path.join(out_dir, name)))
-    return specs
+    return {k: v for k, v in specs.items() if k in wanted}
 
 
 def _measure_window(t_end):
@@ -955,6 +988,20 @@ def _measure_window(t_end):
 
 def build_records(specs, t_end, curve, baseline_seeds=64):
     """Measure the finished runs of :func:`plan_claim_runs` and build the records.
+
+    Every claim whose runs (:data:`CLAIM_RUNS`) are all in ``specs`` gets
+    its record, in the order of :data:`CLAIM_RUNS`.
+
+    Parameters
+    ----------
+    specs : dict
+        ``label -> list of RunSpec`` with complete files.
+    t_end : float
+        Run length, a/U0 (sets the measured window, see :func:`run_claims`).
+    curve : dict
+        :func:`settling_curve`.
+    baseline_seeds : int
+        Random configurations of :func:`uniform_baseline`.
 
     Returns
     -------
@@ -967,19 +1014,30 @@ def build_records(specs, t_end, curve, baseline_seeds=64):
     t0 = _measure_window(float(t_end))
     an = {label: [measure_run(s.path, t_start=t0) for s in group]
           for label, group in specs.items()}
-    box = an["a"][0]["params"].box
+    box = next(iter(an.values()))[0]["params"].box
     baselines = {n: uniform_baseline(n, box, baseline_seeds)
                  for n in sorted({int(g[0]["params"].n) for g in an.values()})}
-    scan = {10.0: an["b"], 100.0: an["c"]}
-    scan.update({float(k[2:]): g for k, g in an.items() if k.startswith("st")})
-    vc_runs = {k: an[k] for k in ("a", "b", "c", "d")}
-    vc_runs.update({k: g for k, g in an.items() if k.startswith("st")})
-    records = [a_frozen_exact_record(an["a"]),
-               bc_broad_record(an["a"], an["b"], an["c"], baselines[30]),
-               d_unsteady_record(an["d"], an["b"], baselines[int(an["d"][0]["params"].n)]),
-               wall_larger_st_record(an["wall_st10"], scan),
-               uniform_unstable_record({k: an[k] for k in "abcde"}, baselines),
-               kinematic_wave_record(curve, vc_runs)]
+
+    def have(cid):
+        return all(lab in an for lab in CLAIM_RUNS[cid])
+
+    records = []
+    if have("a_frozen_exact"):
+        records.append(a_frozen_exact_record(an["a"]))
+    if have("bc_broad"):
+        records.append(bc_broad_record(an["a"], an["b"], an["c"], baselines[30]))
+    if have("d_unsteady"):
+        records.append(d_unsteady_record(an["d"], an["b"],
+                                         baselines[int(an["d"][0]["params"].n)]))
+    if have("wall_larger_st"):
+        scan = {10.0: an["b"], 100.0: an["c"]}
+        scan.update({float(k[2:]): g for k, g in an.items() if k.startswith("st")})
+        records.append(wall_larger_st_record(an["wall_st10"], scan))
+    if have("uniform_unstable"):
+        records.append(uniform_unstable_record({k: an[k] for k in "abcde"}, baselines))
+    vc_runs = {k: g for k, g in an.items() if k in "abcd" or k.startswith("st")}
+    if vc_runs:
+        records.append(kinematic_wave_record(curve, vc_runs))
     return records, an
 
 
@@ -1174,7 +1232,7 @@ def write_claims(records, out_dir, commands=None):
 
 
 def run_claims(out_dir, seeds=3, t_end=None, workers=2, hydro="sd", dt=None, progress=True,
-               kw_ns=KW_NS, kw_seeds=KW_SEEDS, commands=None):
+               kw_ns=KW_NS, kw_seeds=KW_SEEDS, commands=None, claims=None):
     """Run the claims' runs (finished files skipped, interrupted ones resumed) and write them.
 
     Parameters
@@ -1199,6 +1257,9 @@ def run_claims(out_dir, seeds=3, t_end=None, workers=2, hydro="sd", dt=None, pro
         Sphere counts and configurations of the settling curve.
     commands : list of str, optional
         Command lines written under claims.md.
+    claims : sequence of str, optional
+        Only these claims (ids of :data:`CLAIM_RUNS`) and their runs;
+        default all that run now.
 
     Returns
     -------
@@ -1218,7 +1279,7 @@ def run_claims(out_dir, seeds=3, t_end=None, workers=2, hydro="sd", dt=None, pro
         raise ValueError(f"t_end must be a positive time, got {t_end!r}")
     out_dir = os.fspath(out_dir)
     os.makedirs(out_dir, exist_ok=True)
-    specs = plan_claim_runs(out_dir, seeds=seeds, hydro=hydro, dt=dt)
+    specs = plan_claim_runs(out_dir, seeds=seeds, hydro=hydro, dt=dt, claims=claims)
     flat = [s for g in specs.values() for s in g]
     results = run_all(flat, t_end, workers=workers, progress=progress)
     curve = settling_curve(kw_ns, kw_seeds, box=flat[0].params.box, hydro="sd")

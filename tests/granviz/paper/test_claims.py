@@ -323,3 +323,16 @@ def test_reproduce_claims_needs_three_seeds(tmp_path, capsys):
 
     assert cli.main(["reproduce", "--claims", "--out", str(tmp_path), "--seeds", "2"]) == 2
     assert "--claims needs --seeds >= 3" in capsys.readouterr().err
+
+
+def test_plan_claim_runs_shares_the_reproduce_files_and_selects_by_claim(tmp_path):
+    from granviz.paper.claims import plan_claim_runs
+    from granviz.paper.table1 import plan_runs
+
+    specs = plan_claim_runs(tmp_path, seeds=3)
+    assert sorted(specs) == ["a", "b", "c", "d", "e", "st1000", "st30", "st300", "wall_st10"]
+    assert [s.path for s in specs["b"]] == [s.path for s in plan_runs(tmp_path, "b", seeds=3)]
+    assert all(s.params.wall and s.params.st == 10.0 for s in specs["wall_st10"])
+    assert sorted(plan_claim_runs(tmp_path, claims=["d_unsteady"])) == ["b", "d"]
+    with pytest.raises(ValueError, match="claims must be among"):
+        plan_claim_runs(tmp_path, claims=["n60_frozen"])
