@@ -23,8 +23,9 @@ plain arrays:
 - :func:`overlap_depths` / :func:`overlap_histogram` -- how far spheres
   interpenetrate (2 a minus the centre distance), for stepping modes that
   allow overlap;
-- :func:`density_correlation_length` -- the width of the density pattern
-  along z (how sharp or broad the clusters are), from a kymograph;
+- :func:`density_correlation_length` -- the integral correlation length of
+  the density along z (how sharp or broad the clusters are), from a
+  kymograph;
 - :func:`uniformity_index` -- the slab-count variance across slabs over
   that of independent uniform positions (binomial), the measure of "the
   uniform state is unstable";
@@ -506,15 +507,19 @@ def overlap_histogram(depths, edges=None):
 # density pattern
 
 def density_correlation_length(kymo, bin_height):
-    """Half width at half maximum of the density autocorrelation along z.
+    """Integral correlation length of the density along z, a.
 
     Each kymograph row has its mean removed; the periodic autocorrelation
     along z, ``C(s) = < sum_z drho(t, z) drho(t, z + s) >_t``, is computed
-    by FFT and normalised by C(0).  The result is the smallest shift s > 0
-    where C falls to 1/2 (linear interpolation between bins), a.  A sharp
-    cluster of extent w gives about w / 2; a broad cluster more; a uniform
-    state about the sphere radius (the volume-rule kymograph spreads each
-    sphere over 2 a).
+    by FFT and normalised by C(0).  The result is its integral from 0 to
+    its first zero, ``xi = int_0^s0 C(s) ds`` (trapezoidal between bins,
+    the zero interpolated linearly; up to Lz/2 if C stays positive).  For
+    a top hat of width w in a period Lz the autocorrelation is a triangle
+    and ``xi = w (Lz - w) / (2 Lz)``.  The integral, unlike the half width,
+    is not dominated by the single-sphere peak of C at s < 2 a: a broad
+    cluster adds a long positive tail.  A uniform state of hard spheres
+    gives about a sphere radius (the volume-rule kymograph spreads each
+    sphere over 2 a, and hard cores make C negative beyond).
 
     Parameters
     ----------
@@ -537,14 +542,14 @@ def density_correlation_length(kymo, bin_height):
     c = np.fft.irfft(np.mean(np.abs(f) ** 2, axis=0), n=kk.shape[1])
     if not c[0] > 0:
         return math.nan
-    c = c / c[0]
-    half = c[: kk.shape[1] // 2 + 1]
-    below = np.flatnonzero(half < 0.5)
+    half = c[: kk.shape[1] // 2 + 1] / c[0]
+    below = np.flatnonzero(half <= 0.0)
     if below.size == 0:
-        return math.nan
+        return float(h * (np.sum(half) - 0.5 * (half[0] + half[-1])))
     k = int(below[0])
-    frac = (half[k - 1] - 0.5) / (half[k - 1] - half[k])
-    return float((k - 1 + frac) * h)
+    area = np.sum(half[:k]) - 0.5 * (half[0] + half[k - 1])  # trapezoids up to bin k - 1
+    x = half[k - 1] / (half[k - 1] - half[k])  # the zero, as a fraction of the last bin
+    return float(h * (area + 0.5 * half[k - 1] * x))
 
 
 def uniformity_index(slab_counts, n_spheres):

@@ -40,10 +40,11 @@ def add_arguments(p):
     p.add_argument("--n-last", type=int, default=None, metavar="N",
                    help="samples of the spectrum (default 16384; a shorter run uses the "
                         "largest power of two it holds and is flagged as not the paper's)")
-    p.add_argument("--claims", action="store_true",
-                   help="also measure the paper's claims beyond Table II (more runs: St' = 30, "
-                        "300, 1000 and a wall run); writes claims.json, claims.md and a Claims "
-                        "section in report.html (needs --seeds >= 3)")
+    p.add_argument("--claims", nargs="?", const="all", default=None, metavar="ID,...",
+                   help="also measure the paper's claims beyond Table II (all, or the ids "
+                        "given; all adds runs at St' = 30, 300, 1000 and a wall run); writes "
+                        "claims.json, claims.md and a Claims section in report.html (needs "
+                        "--seeds >= 3)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -75,8 +76,9 @@ def display_command(args):
         words += ["--runs", args.runs]
     if args.n_last is not None:
         words += ["--n-last", str(args.n_last)]
-    if getattr(args, "claims", False):
-        words += ["--claims"]
+    claims = getattr(args, "claims", None)
+    if claims is not None:
+        words += ["--claims"] + ([] if claims == "all" else [claims])
     return " ".join(shlex.quote(w) for w in words)
 
 
@@ -85,8 +87,18 @@ def main(args):
     from granviz.paper.reproduce import reproduce
     from granviz.runs.runfile import RunFileError
 
-    if args.claims and args.seeds < 3:
-        raise CommandError(f"--claims needs --seeds >= 3 (errors over seeds), got {args.seeds}")
+    claim_ids = None
+    if args.claims is not None:
+        if args.seeds < 3:
+            raise CommandError(f"--claims needs --seeds >= 3 (errors over seeds), "
+                               f"got {args.seeds}")
+        from granviz.paper.claims import CLAIM_RUNS
+        if args.claims != "all":
+            claim_ids = [c for c in args.claims.replace(",", " ").split() if c]
+            bad = [c for c in claim_ids if c not in CLAIM_RUNS]
+            if bad or not claim_ids:
+                raise CommandError(f"--claims must name claims among {', '.join(CLAIM_RUNS)}, "
+                                   f"got {args.claims!r}")
     try:
         out = reproduce(args.out, runs=args.runs, seeds=args.seeds, t_end=args.t_end,
                         workers=args.workers, hydro=args.hydro, dt=args.dt,
@@ -96,13 +108,13 @@ def main(args):
         raise CommandError(str(exc)) from None
     print(table2_markdown(out["table"]))
     print(f"wrote {out['report']} and {out['table_path']}")
-    if args.claims:
+    if args.claims is not None:
         from granviz.paper.claims import run_claims
         from granviz.paper.report import insert_section
         try:
             cl = run_claims(args.out, seeds=args.seeds, t_end=args.t_end, workers=args.workers,
                             hydro=args.hydro, dt=args.dt, progress=not args.no_progress,
-                            commands=[display_command(args)])
+                            commands=[display_command(args)], claims=claim_ids)
         except (ValueError, RunFileError) as exc:
             raise CommandError(str(exc)) from None
         insert_section(out["report"], cl["html"])

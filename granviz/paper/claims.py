@@ -435,7 +435,7 @@ def a_frozen_paper_records(analyses_by_dt):
 def bc_broad_record(a, b, c, baseline):
     """``bc_broad``: runs (b), (c) form broader clusters than (a).
 
-    Breadth is the density correlation length along z
+    Breadth is the integral density correlation length along z
     (:func:`granviz.analysis.clusters.density_correlation_length`, a).
 
     Verdict: "holds" if (b) and (c) are each broader than (a) by more than
@@ -468,8 +468,8 @@ def bc_broad_record(a, b, c, baseline):
              f"fractions: " + ", ".join(f"({k}) {frac[k]['mean']:.2f} +- {frac[k]['err']:.2f}"
                                        for k in groups) + ".")
     return Claim(id="bc_broad", claim=PAPER_WORDS["bc_broad"],
-                 metric="density correlation length along z (half width at half maximum of "
-                        "the kymograph autocorrelation), a",
+                 metric="density correlation length along z (integral of the kymograph "
+                        "autocorrelation up to its first zero), a",
                  paper="(b), (c) broader than (a)",
                  ours={k: v["mean"] for k, v in w.items()},
                  error={k: v["err"] for k, v in w.items()},
@@ -693,8 +693,9 @@ def uniform_unstable_record(by_label, baselines):
         expected = k != "e"
         right += leaves == expected
         ours[k], err[k] = s["mean"], s["err"]
-        parts.append(f"({k}) {'leaves' if leaves else 'stays'}"
-                     f"{'' if leaves == expected else ' (paper: ' + ('leaves' if expected else 'stays') + ')'}")
+        word = "leaves" if leaves else "stays"
+        paper_word = "leaves" if expected else "stays"
+        parts.append(f"({k}) {word}" + ("" if leaves == expected else f" (paper: {paper_word})"))
     verdict = "holds" if right == 5 else "partly" if right >= 3 else "fails"
     base = {n: b["uniformity_index"]["mean"] for n, b in baselines.items()}
     notes = ("; ".join(parts) + f". Leaves: index >= {LEAVES_UNIFORM:g} x that of random "
@@ -855,7 +856,7 @@ def kinematic_wave_record(curve, runs_vc):
     for label, an in runs_vc.items():
         an = _check_analyses(an, f"runs_vc[{label!r}]")
         n_sph = int(an[0]["params"].n)
-        phi, c, cq = c_at(n_sph)
+        phi, c, _ = c_at(n_sph)
         vc = seed_stat([a["V_c"] for a in an], "seeds")
         ok = _agrees(vc["mean"], vc["err"], c["mean"], c["err"])
         agree_any |= ok
@@ -876,7 +877,10 @@ def kinematic_wave_record(curve, runs_vc):
              f"fraction against Batchelor's {BATCHELOR_SLOPE:g} (the narrow periodic cell, "
              "whose spheres touch their own y-images, is not an unbounded suspension). "
              f"c agrees with V_c (within {AGREE_SIGMA:g} errors or {100 * AGREE_REL:g} %) "
-             f"for: {', '.join(held) or 'none'}; not for: {', '.join(broke) or 'none'}. "
+             f"for: {', '.join(held) or 'none'}; not for: {', '.join(broke) or 'none'} ("
+             + "; ".join(f"({k}) St' = {r['st']:g}, N = {r['n']}: V_c {r['V_c']:.3f} +- "
+                         f"{r['V_c_err']:.3f}, c {r['c']:.3f}" for k, r in per_run.items())
+             + "). "
              "phi is the volume fraction N (4/3) pi a^3 / (Lx Ly Lz).")
     mean_u = np.mean(curve["U"], axis=0)
     err_u = np.std(curve["U"], axis=0, ddof=1) / math.sqrt(curve["U"].shape[0])

@@ -364,7 +364,7 @@ def insert_section(path, section_html, section_id="claims"):
         raise ValueError(f"section_html must start with {start!r}")
     with open(path, encoding="utf-8") as fh:
         text = fh.read()
-    text = re.sub(re.escape(start) + r".*?</section>\n?", "", text, flags=re.S)
+    text = re.sub(re.escape(start) + r".*?</section>\n?", "", text, flags=re.DOTALL)
     for anchor in ("<h2>Commands</h2>", "<p class=note>granviz ", "</body>"):
         i = text.find(anchor)
         if i >= 0:

@@ -230,13 +230,18 @@ def test_density_correlation_length_of_a_top_hat():
     for t in range(10):
         kymo[t, (np.arange(w) + 3 * t) % n_bins] = 1.0
     got = density_correlation_length(kymo, 1.0)
-    # triangle of the mean-removed top hat: C(s)/C(0) = 1 - s n/(w (n - w)), so the
-    # half point is s = w (n - w) / (2 n)
+    # triangle of the mean-removed top hat: C(s)/C(0) = 1 - s n/(w (n - w)), zero at
+    # s0 = w (n - w) / n, so its integral is s0 / 2
     assert got == pytest.approx(w * (n_bins - w) / (2 * n_bins), rel=1e-9)
     wide = np.zeros((10, n_bins))
     wide[:, :32] = 1.0
     assert density_correlation_length(wide, 1.0) > got
     assert math.isnan(density_correlation_length(np.ones((3, n_bins)), 1.0))
+    # a sharp peak on a broad hump: the integral sees the hump's tail
+    z = np.arange(n_bins)
+    sharp = (z == 40).astype(float)[None, :]
+    hump = sharp + 0.15 * np.exp(-0.5 * ((z - 40) / 8.0) ** 2)[None, :]
+    assert density_correlation_length(hump, 1.0) > 3 * density_correlation_length(sharp, 1.0)
 
 
 def test_uniformity_index_of_independent_uniform_centres_is_one():

@@ -11,8 +11,7 @@ import pytest
 
 from sim import SimParams
 
-from granviz.paper.claims import (BATCHELOR_SLOPE, FROZEN_FRACTION, FROZEN_MOTION,
-                                  LEAVES_UNIFORM, PAPER_WORDS, VERDICTS, Claim,
+from granviz.paper.claims import (BATCHELOR_SLOPE, LEAVES_UNIFORM, PAPER_WORDS, VERDICTS, Claim,
                                   a_frozen_exact_record, a_frozen_paper_records,
                                   bc_broad_record, claims_html, claims_markdown,
                                   d_unsteady_record, fit_settling_curve, frozen_verdict,
@@ -336,3 +335,11 @@ def test_plan_claim_runs_shares_the_reproduce_files_and_selects_by_claim(tmp_pat
     assert sorted(plan_claim_runs(tmp_path, claims=["d_unsteady"])) == ["b", "d"]
     with pytest.raises(ValueError, match="claims must be among"):
         plan_claim_runs(tmp_path, claims=["n60_frozen"])
+
+
+def test_reproduce_claims_refuses_an_unknown_claim(tmp_path, capsys):
+    from granviz import cli
+
+    assert cli.main(["reproduce", "--out", str(tmp_path), "--claims", "n60_frozen"]) == 2
+    assert "--claims must name claims among" in capsys.readouterr().err
+    assert not os.listdir(tmp_path)  # refused before any run
