@@ -813,7 +813,16 @@ def fit_settling_curve(curve, dilute_n=KW_DILUTE_N):
             "quad": np.asarray(quad)}
 
 
-def kinematic_wave_record(curve, runs_vc):
+def _number(x):
+    """A float from a JSON value (None -> NaN, "inf" -> inf)."""
+    if x is None:
+        return math.nan
+    if isinstance(x, str):
+        return {"inf": math.inf, "-inf": -math.inf}.get(x, math.nan)
+    return float(x)
+
+
+def kinematic_wave_record(curve, runs_vc, sweep=None):
     """``kinematic_wave``: U(phi), its fit, c = d(phi U)/d phi, against the runs' V_c.
 
     Decreasing: the Richardson-Zaki exponent n is positive by more than
@@ -832,6 +841,10 @@ def kinematic_wave_record(curve, runs_vc):
     runs_vc : dict
         ``label -> list of measure_run dicts`` whose ``V_c`` is compared
         (the runs' N sets their density).
+    sweep : dict, optional
+        A sweep summary (:func:`granviz.studies.sweep.summarize_sweep`, or
+        its ``summary.json``): each cell's V_c (mean and error over its
+        seeds) is compared too, as ``sweep_st<St'>_n<N>``.
 
     Returns
     -------
@@ -863,6 +876,17 @@ def kinematic_wave_record(curve, runs_vc):
         per_run[label] = {"st": an[0]["params"].st, "n": n_sph, "phi": phi,
                           "V_c": vc["mean"], "V_c_err": vc["err"], "c": c["mean"],
                           "c_err": c["err"], "agrees": ok, "seeds": len(an)}
+    for cell in (sweep or {}).get("cells", []):
+        st, n_sph = _number(cell["st"]), int(cell["n"])
+        vc_mean, vc_err = _number(cell["V_c"]["mean"]), _number(cell["V_c"]["err"])
+        if not np.isfinite(vc_mean):
+            continue  # no moving pattern in this cell
+        phi, c, _ = c_at(n_sph)
+        ok = _agrees(vc_mean, vc_err, c["mean"], c["err"])
+        agree_any |= ok
+        per_run[f"sweep_st{st:g}_n{n_sph}"] = {
+            "st": st, "n": n_sph, "phi": phi, "V_c": vc_mean, "V_c_err": vc_err,
+            "c": c["mean"], "c_err": c["err"], "agrees": ok, "seeds": int(cell["n_seeds"])}
     _, c30, c30q = c_at(30)
     _, c15, c15q = c_at(15)
     decreasing = n_st["mean"] - AGREE_SIGMA * n_st["err"] > 0
@@ -990,7 +1014,7 @@ def _measure_window(t_end):
     return TRANSIENT_ALLOWANCE if t_end >= 2 * TRANSIENT_ALLOWANCE else 0.5 * t_end
 
 
-def build_records(specs, t_end, curve, baseline_seeds=64):
+def build_records(specs, t_end, curve, baseline_seeds=64, sweep=None):
     """Measure the finished runs of :func:`plan_claim_runs` and build the records.
 
     Every claim whose runs (:data:`CLAIM_RUNS`) are all in ``specs`` gets
@@ -1006,6 +1030,8 @@ def build_records(specs, t_end, curve, baseline_seeds=64):
         :func:`settling_curve`.
     baseline_seeds : int
         Random configurations of :func:`uniform_baseline`.
+    sweep : dict, optional
+        Sweep summary for :func:`kinematic_wave_record`.
 
     Returns
     -------
@@ -1041,7 +1067,7 @@ def build_records(specs, t_end, curve, baseline_seeds=64):
         records.append(uniform_unstable_record({k: an[k] for k in "abcde"}, baselines))
     vc_runs = {k: g for k, g in an.items() if k in "abcd" or k.startswith("st")}
     if vc_runs:
-        records.append(kinematic_wave_record(curve, vc_runs))
+        records.append(kinematic_wave_record(curve, vc_runs, sweep=sweep))
     return records, an
 
 
@@ -1236,7 +1262,7 @@ def write_claims(records, out_dir, commands=None):
 
 
 def run_claims(out_dir, seeds=3, t_end=None, workers=2, hydro="sd", dt=None, progress=True,
-               kw_ns=KW_NS, kw_seeds=KW_SEEDS, commands=None, claims=None):
+               kw_ns=KW_NS, kw_seeds=KW_SEEDS, commands=None, claims=None, sweep=None):
     """Run the claims' runs (finished files skipped, interrupted ones resumed) and write them.
 
     Parameters
@@ -1264,6 +1290,9 @@ def run_claims(out_dir, seeds=3, t_end=None, workers=2, hydro="sd", dt=None, pro
     claims : sequence of str, optional
         Only these claims (ids of :data:`CLAIM_RUNS`) and their runs;
         default all that run now.
+    sweep : dict, optional
+        A sweep summary whose V_c the kinematic-wave record compares too
+        (:func:`kinematic_wave_record`).
 
     Returns
     -------
@@ -1287,7 +1316,7 @@ def run_claims(out_dir, seeds=3, t_end=None, workers=2, hydro="sd", dt=None, pro
     flat = [s for g in specs.values() for s in g]
     results = run_all(flat, t_end, workers=workers, progress=progress)
     curve = settling_curve(kw_ns, kw_seeds, box=flat[0].params.box, hydro="sd")
-    records, analyses = build_records(specs, t_end, curve)
+    records, analyses = build_records(specs, t_end, curve, sweep=sweep)
     paths = write_claims(records, out_dir, commands=commands)
     figures = claims_figures(records, analyses)
     for name, png in figures.items():

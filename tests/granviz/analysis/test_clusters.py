@@ -300,3 +300,25 @@ def test_pattern_persistence_of_a_rigid_and_of_a_changing_pattern():
     assert pattern_persistence(fading, 1.0, 0.3) < 30 * 0.3
     with pytest.raises(ValueError, match="at least 3 rows"):
         pattern_persistence(rigid[:2], 1.0, 0.3)
+
+
+def test_measure_run_with_a_wall_leaves_the_wall_out_of_the_clusters(tmp_path):
+    from sim import SimParams
+
+    from granviz.runs.runfile import open_run
+    from granviz.runs.runner import run_to_file
+
+    p = SimParams(st=10.0, n=20, hydro="none", wall=True, seed=1)
+    path = tmp_path / "wall.h5"
+    run_to_file(p, 30.0, path, position_every=3.0, progress=False)
+    with open_run(path) as rf:
+        wall = rf.wall_positions
+    # the 40 touching wall spheres would form one cluster of 40 on their own
+    assert wall.shape == (40, 3)
+    m = measure_run(path)
+    # fractions of the 20 mobile spheres (with the wall counted they would be
+    # multiples of 1/60, and at least 40/60)
+    k = m["largest_cluster_fraction_series"] * 20
+    np.testing.assert_allclose(k, np.round(k), atol=1e-12)
+    assert m["largest_cluster_fraction"] < 40 / 60
+    assert m["overlap"]["max"] < 1e-6  # wall pairs are checked as well

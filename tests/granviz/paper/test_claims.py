@@ -343,3 +343,19 @@ def test_reproduce_claims_refuses_an_unknown_claim(tmp_path, capsys):
     assert cli.main(["reproduce", "--out", str(tmp_path), "--claims", "n60_frozen"]) == 2
     assert "--claims must name claims among" in capsys.readouterr().err
     assert not os.listdir(tmp_path)  # refused before any run
+
+
+def test_kinematic_wave_record_takes_the_sweep_cells():
+    curve = synthetic_curve(0.5, 3.0)
+    phi15 = volume_fraction(15, (6, 2, 80))
+    c15 = float(np.mean(kinematic_wave_speed(phi15, 0.5 * (1 + 0.01 * np.arange(4)), 3.0)))
+    # as in a summary.json: inf as "inf", NaN as None
+    sweep = {"cells": [
+        {"st": 0.0, "n": 15, "n_seeds": 3, "V_c": {"mean": c15, "err": 0.001}},
+        {"st": "inf", "n": 30, "n_seeds": 3, "V_c": {"mean": None, "err": None}},
+        {"st": 1000.0, "n": 30, "n_seeds": 3, "V_c": {"mean": 0.01, "err": 0.001}}]}
+    rec = kinematic_wave_record(curve, {"b": seeds(st=10.0, V_c=0.01)}, sweep=sweep)
+    per = rec.extra["per_run"]
+    assert set(per) == {"b", "sweep_st0_n15", "sweep_st1000_n30"}  # no pattern: left out
+    assert per["sweep_st0_n15"]["agrees"] and not per["sweep_st1000_n30"]["agrees"]
+    assert per["sweep_st0_n15"]["seeds"] == 3 and rec.verdict == "holds"
