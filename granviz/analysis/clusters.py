@@ -54,7 +54,8 @@ __all__ = ["LINK_GAP", "LIFETIME_LEVEL", "cluster_labels", "largest_cluster",
            "largest_cluster_fraction", "internal_motion", "cluster_lifetime",
            "membership_autocorrelation", "horizontal_velocity_variance", "collision_rate",
            "overlap_depths", "overlap_histogram", "density_correlation_length",
-           "uniformity_index", "pattern_persistence", "PERSISTENCE_LEVEL", "measure_run"]
+           "uniformity_index", "pattern_persistence", "PERSISTENCE_LEVEL", "PATTERN_SMOOTHING",
+           "measure_run"]
 
 #: Surface gap (a) below which two spheres belong to one cluster (the gap
 #: named in the claims: spheres closer than a fifth of a radius).
