@@ -357,9 +357,11 @@ def _frozen_record(cid, analyses, claim, extra=None, dt=None, note=""):
     err = {"largest_cluster_fraction": frac["err"], "internal_motion": motion["err"],
            "cluster_lifetime": life["err"]}
     w = _window_length(analyses)
+    dt_frame = max(float(a["dt_frame"]) for a in analyses)
     notes = (f"{rule}. Lifetime: lag where the pair membership autocorrelation of the "
              f"largest cluster falls below 1/e, at most half the window "
-             f"({0.5 * w:.0f} a/U0; longer lifetimes are given as that bound).")
+             f"({0.5 * w:.0f} a/U0; longer lifetimes are given as that bound), from frames "
+             f"{dt_frame:g} a/U0 apart (a lifetime of a frame or two is resolution-limited).")
     if note:
         notes += " " + note
     return Claim(id=cid, claim=claim,

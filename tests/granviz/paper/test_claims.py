@@ -44,7 +44,7 @@ def analysis(seed=0, st=0.0, n=30, wall=False, spread=0.0, **values):
         if np.isfinite(base[k]):
             base[k] = base[k] * (1.0 + spread * (seed - 1))
     base.update(params=SimParams(st=st, n=n, wall=wall, seed=seed), path=f"run_seed{seed}.h5",
-                t_start=3000.0, t_last=7920.0, contact="exact")
+                t_start=3000.0, t_last=7920.0, dt_frame=15.0, contact="exact")
     return base
 
 
@@ -359,3 +359,17 @@ def test_kinematic_wave_record_takes_the_sweep_cells():
     assert set(per) == {"b", "sweep_st0_n15", "sweep_st1000_n30"}  # no pattern: left out
     assert per["sweep_st0_n15"]["agrees"] and not per["sweep_st1000_n30"]["agrees"]
     assert per["sweep_st0_n15"]["seeds"] == 3 and rec.verdict == "holds"
+
+
+def test_insert_section_replaces_and_refuses(tmp_path):
+    from granviz.paper.report import insert_section
+
+    path = tmp_path / "report.html"
+    path.write_text("<html><body><h2>Commands</h2><pre>x</pre></body></html>")
+    insert_section(path, "<section id='claims'>one</section>")
+    insert_section(path, "<section id='claims'>two</section>")
+    text = path.read_text()
+    assert text.count("<section id='claims'>") == 1 and "two" in text and "one" not in text
+    assert text.index("<section id='claims'>") < text.index("<h2>Commands</h2>")
+    with pytest.raises(ValueError, match="must start with"):
+        insert_section(path, "<div>x</div>")
