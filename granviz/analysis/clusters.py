@@ -235,7 +235,8 @@ def internal_motion(positions, velocities, box, v_bar=None, gap=LINK_GAP):
     Returns
     -------
     float or numpy.ndarray, shape (T,)
-        Dimensionless; 0 for a frame whose largest cluster is one sphere.
+        Dimensionless; NaN for a frame whose largest cluster is one sphere
+        (no internal motion to speak of; a 0 there would read as frozen).
 
     Raises
     ------
@@ -258,6 +259,9 @@ def internal_motion(positions, velocities, box, v_bar=None, gap=LINK_GAP):
     out = np.empty(pos.shape[0])
     for t in range(pos.shape[0]):
         v = vel[t][mask[t]][:, [0, 2]]
+        if v.shape[0] < 2:
+            out[t] = math.nan
+            continue
         dv = v - v.mean(axis=0)
         out[t] = math.sqrt(float(np.mean(np.sum(dv * dv, axis=1)))) / float(vb[t])
     return float(out[0]) if single else out

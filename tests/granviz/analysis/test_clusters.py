@@ -123,6 +123,8 @@ def test_internal_motion_per_frame_and_bad_input():
     got = internal_motion(pos, vel, BOX)
     # dv_x = (0.2, -0.1, -0.1): rms sqrt(0.06 / 3)
     np.testing.assert_allclose(got, [0.0, math.sqrt(0.02) / 0.5], atol=1e-15)
+    apart = xz([(3.0, 10.0), (3.0, 30.0)])
+    assert math.isnan(internal_motion(apart, np.zeros((2, 3)) - [0, 0, 0.5], BOX))
     with pytest.raises(ValueError, match="velocities must have the shape"):
         internal_motion(pos, vel[:, :2], BOX)
     with pytest.raises(ValueError, match="v_bar must be positive"):
