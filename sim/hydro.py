@@ -16,6 +16,13 @@ complement of the mobility, so the wall is hydrodynamically felt.)
 Public functions take 3-D positions; the simulation uses
 :class:`HydroModel`, the in-plane fast path of a monolayer (every centre at
 y = 0, so v_y = 0 exactly and only 2 degrees of freedom per sphere enter).
+
+Two paths compute the same model: ``method="dense"`` forms the (2N, 2N)
+mobility (tabulated, or by the direct Ewald sum) and solves by Cholesky,
+O(N^2) memory and O(N^3) work; ``method="pipe"`` (:mod:`sim.pipe`) uses
+the structure of a narrow cross-section (a closed-form 1D mean mode plus a
+far field local in z) at O(N) cost for the far-field product. ``"auto"``
+takes the pipe path where it was measured faster (:data:`PIPE_AUTO_MIN_N`).
 """
 
 from __future__ import annotations
@@ -31,7 +38,7 @@ from .mobility import (inplane_from_full, inplane_mobility, mobility_table,
                        rpy_settling_velocity)
 
 __all__ = ["periodic_mobility", "terminal_velocities", "two_sphere_resistance",
-           "resistance_matrix", "HydroModel", "HydroError"]
+           "resistance_matrix", "HydroModel", "HydroError", "choose_method", "PIPE_AUTO_MIN_N"]
 
 periodic_mobility = ewald.periodic_mobility
 
@@ -40,6 +47,38 @@ periodic_mobility = ewald.periodic_mobility
 #: seven-sphere cluster: gap floors 1e-6, 1e-9, 1e-12 agree to 1.4e-5 in its
 #: speed; 1e-15 is off by 0.5-1 %)
 MIN_GAP_FLOOR = 1e-12
+
+#: smallest number of spheres (mobile + fixed) from which ``method="auto"``
+#: takes the pipe path, per level (None: never). Measured by
+#: ``granviz bench pipe`` in 6 x 2 x (N / 0.375): see the README, "Long pipes".
+PIPE_AUTO_MIN_N = {"rpy": 100, "sd": None}
+
+METHODS = ("auto", "dense", "pipe", "table", "direct")
+
+
+def choose_method(box, hydro, n_all, method="auto"):
+    """Resolve ``method`` to "table", "direct" or "pipe" for this cell and N.
+
+    "dense" is the tabulated dense path unless the cell is so large that
+    building its table would cost more than the direct sum; "auto" is the
+    pipe path where :data:`PIPE_AUTO_MIN_N` says it is faster and the cell
+    is narrow enough (:func:`sim.pipe.check_pipe_geometry`), else "dense".
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    if method == "auto":
+        lim = PIPE_AUTO_MIN_N.get(hydro)
+        method = "dense"
+        if lim is not None and n_all >= lim:
+            from .pipe import check_pipe_geometry
+            try:
+                check_pipe_geometry(box, 30.0)  # z_cut ~ 25 a at tol 1e-10
+                method = "pipe"
+            except ValueError:
+                pass
+    if method == "dense":
+        method = "table" if box[0] * box[2] <= 4e3 else "direct"
+    return method
 
 
 def two_sphere_resistance(s):
@@ -77,10 +116,13 @@ def terminal_velocities(positions, box, hydro="sd", fixed=None, *, tol=1e-10,
         Mask of fixed (wall) spheres, whose velocity is 0.
     tol, r_lub, gap_min : float
         Ewald tolerance, lubrication cut-off and gap floor (see SimParams).
-    method : {"auto", "table", "direct"}
-        Far field from the tabulated fast path or the direct Ewald sum;
-        "auto" takes the table unless the cell is so large that building
-        it would cost more than the direct sum.
+    method : {"auto", "dense", "pipe", "table", "direct"}
+        "dense": the (2N, 2N) matrices, far field from the tabulated fast
+        path ("table") or the direct Ewald sum ("direct", the reference),
+        whichever is cheaper to set up for this cell; "pipe": the O(N)
+        path of a narrow cross-section (:mod:`sim.pipe`; a cross-section
+        too wide is a ValueError); "auto": the pipe path where it is
+        measured faster (:func:`choose_method`).
 
     Returns
     -------
@@ -108,12 +150,8 @@ def terminal_velocities(positions, box, hydro="sd", fixed=None, *, tol=1e-10,
                              "(< 2); Stokesian dynamics needs non-overlapping spheres")
     mobile = ~fixed
     xz_all = np.ascontiguousarray(np.concatenate([p[mobile][:, [0, 2]], p[fixed][:, [0, 2]]]))
-    if method not in ("auto", "table", "direct"):
-        raise ValueError(f"method must be 'auto', 'table' or 'direct', got {method!r}")
-    if method == "auto":
-        method = "table" if box[0] * box[2] <= 4e3 else "direct"
     model = HydroModel(box, hydro, n_mobile=int(mobile.sum()), tol=tol, r_lub=r_lub,
-                       gap_min=gap_min, direct=(method == "direct"))
+                       gap_min=gap_min, method=choose_method(box, hydro, n, method))
     vt2 = model.terminal_velocities(xz_all)
     out = np.zeros((n, 3))
     out[np.flatnonzero(mobile), 0] = vt2[:, 0]
@@ -135,9 +173,19 @@ class HydroModel:
         Ewald tolerance and spacing of the fast-path table.
     r_lub, gap_min : float
         Lubrication cut-off and gap floor.
+    direct : bool
+        Dense path with the direct Ewald sum (same as method="direct").
+    method : {"dense", "pipe", "auto", "table", "direct"}
+        As in :func:`terminal_velocities`; "auto" decides with ``n_all``
+        (default ``n_mobile``: spheres mobile + fixed).
+    n_all : int, optional
 
     Attributes
     ----------
+    method : str
+        The path taken: "table", "direct" or "pipe".
+    pipe : sim.pipe.PipeSolver or None
+        The pipe path's solver (its ``last`` holds iterations and residual).
     timings : dict
         Accumulated seconds in "mobility", "lubrication" and "solve".
     n_lub_pairs : int
@@ -145,8 +193,14 @@ class HydroModel:
     """
 
     def __init__(self, box, hydro, n_mobile, *, tol=1e-10, spacing=0.1, r_lub=4.0,
-                 gap_min=1e-6, direct=False):
+                 gap_min=1e-6, direct=False, method="table", n_all=None):
         self.box = tuple(float(b) for b in box)
+        if direct:
+            method = "direct"
+        method = choose_method(self.box, hydro, n_mobile if n_all is None else int(n_all),
+                               method)
+        self.method = method
+        direct = method == "direct"
         self.hydro = hydro
         self.n_mobile = int(n_mobile)
         self.r_lub = float(r_lub)
@@ -161,9 +215,15 @@ class HydroModel:
         self.timings = {"mobility": 0.0, "lubrication": 0.0, "solve": 0.0}
         self.n_lub_pairs = 0
         self.table = None
+        self.pipe = None
         self.tol = float(tol)
         self.direct = bool(direct)
-        if hydro != "none" and not self.direct:
+        if hydro != "none" and method == "pipe":
+            from .pipe import PipeSolver
+            self.pipe = PipeSolver(self.box, hydro, self.n_mobile, tol=self.tol,
+                                   r_lub=self.r_lub, gap_min=self.gap_min)
+            self.timings = self.pipe.timings
+        elif hydro != "none" and not self.direct:
             self.table = mobility_table(self.box, float(tol), float(spacing))
         if hydro == "sd":
             from .resistance import add_lubrication
@@ -171,6 +231,8 @@ class HydroModel:
 
     def mobility(self, xz_all):
         """(2n, 2n) in-plane periodic mobility of all spheres (fast path)."""
+        if self.pipe is not None:
+            return self.pipe.mobility_matrix(xz_all)
         if self.direct:
             pos = np.column_stack([xz_all[:, 0], np.zeros(len(xz_all)), xz_all[:, 1]])
             return np.ascontiguousarray(inplane_from_full(
@@ -193,6 +255,10 @@ class HydroModel:
             out = np.zeros((nm, 2))
             out[:, 1] = -1.0
             return out
+        if self.pipe is not None:
+            v = self.pipe.terminal_velocities(xz_all)
+            self.n_lub_pairs = self.pipe.last["n_lub_pairs"]
+            return v
         tm = self.timings
         t0 = time.perf_counter()
         if self.hydro == "rpy" and n_all == nm and not self.direct:

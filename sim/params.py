@@ -83,6 +83,9 @@ class SimParams:
     gap_min : float
         Smallest surface gap (units of a) at which lubrication is
         evaluated; closer pairs use this gap. Never evaluate at gap 0.
+    hydro_method : {"auto", "dense", "pipe"}
+        Dense matrices, the O(N) pipe path (:mod:`sim.pipe`), or whichever
+        is measured faster for this cell and N (:func:`sim.hydro.choose_method`).
     """
 
     st: float = 10.0
@@ -98,6 +101,7 @@ class SimParams:
     hydro_every: int = 1
     hydro_move: float = 0.0
     gap_min: float = 1e-6
+    hydro_method: str = "auto"
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen)
@@ -161,6 +165,9 @@ class SimParams:
             raise ValueError(f"SimParams.gap_min must lie in [1e-12, 1) (below 1e-12 the "
                              f"resistance is singular to double precision), got {self.gap_min!r}")
         set_("gap_min", g)
+        if self.hydro_method not in ("auto", "dense", "pipe"):
+            raise ValueError(f"SimParams.hydro_method must be 'auto', 'dense' or 'pipe', "
+                             f"got {self.hydro_method!r}")
 
     @classmethod
     def preset(cls, name, **overrides):

@@ -81,7 +81,7 @@ from .lubrication import lub_correction, self_image_correction
 from .mobility import pair_block
 
 __all__ = ["mean_mode", "PipeTable", "pipe_table", "PipeSolver", "check_pipe_geometry",
-           "MAX_CROSS_SECTION"]
+           "MAX_CROSS_SECTION", "PIPE_SPACING"]
 
 #: widest cross-section side max(Lx, Ly) (units of a) the pipe path accepts:
 #: the cut-off grows like max(Lx, Ly) and with it the neighbours per sphere
@@ -146,6 +146,12 @@ def check_pipe_geometry(box, z_cut=None):
             "use method='dense'")
 
 
+#: default table spacing (units of a): 0.05 keeps v_t within 1e-7 of the
+#: direct Ewald sum (max abs 2-6e-8 measured at N = 30-300, with and without
+#: wall); 0.1 gave up to 9.9e-7
+PIPE_SPACING = 0.05
+
+
 class PipeTable:
     """The local far-field part U(dx, dz) of a narrow cross-section (any Lz).
 
@@ -173,7 +179,7 @@ class PipeTable:
     build_seconds : float
     """
 
-    def __init__(self, lx, ly, tol=1e-10, spacing=0.1):
+    def __init__(self, lx, ly, tol=1e-10, spacing=PIPE_SPACING):
         t0 = time.perf_counter()
         self.lx, self.ly, self.tol = float(lx), float(ly), float(tol)
         check_pipe_geometry((self.lx, self.ly, _TABLE_LZ))
@@ -240,7 +246,7 @@ class PipeTable:
 
 
 @lru_cache(maxsize=16)
-def pipe_table(lx, ly, tol=1e-10, spacing=0.1):
+def pipe_table(lx, ly, tol=1e-10, spacing=PIPE_SPACING):
     """The :class:`PipeTable` of a cross-section, built once per process."""
     return PipeTable(lx, ly, tol=tol, spacing=spacing)
 
@@ -603,7 +609,7 @@ class PipeSolver:
         "n_lub_pairs" (pair images in the lubrication).
     """
 
-    def __init__(self, box, hydro, n_mobile, *, tol=1e-10, spacing=0.1, r_lub=4.0,
+    def __init__(self, box, hydro, n_mobile, *, tol=1e-10, spacing=PIPE_SPACING, r_lub=4.0,
                  gap_min=1e-6, rtol=1e-10, maxiter=200, z_precond=None):
         self.box = tuple(float(b) for b in box)
         if hydro not in ("rpy", "sd"):

@@ -100,9 +100,11 @@ class Simulation:
         self.check_overlaps = False
         self._box = np.array(params.box, dtype=float)
         self._wall = wall_positions(params.box) if params.wall else np.zeros((0, 2))
+        # the pipe path (hydro_method) steps from Python: _kernel_args stays None
         self._hydro = HydroModel(params.box, params.hydro, params.n, tol=params.tol,
                                  spacing=params.table_spacing, r_lub=params.r_lub,
-                                 gap_min=params.gap_min)
+                                 gap_min=params.gap_min, method=params.hydro_method,
+                                 n_all=params.n + len(self._wall))
         self.timings = self._hydro.timings
         self.timings["collisions"] = 0.0
         self.profile = False

@@ -1,0 +1,198 @@
+"""The pipe path (sim.pipe) against the dense direct-Ewald path."""
+
+import math
+
+import numpy as np
+import pytest
+
+from sim import SimParams, Simulation, ewald
+from sim.hydro import HydroError, terminal_velocities
+from sim.pipe import PipeSolver, mean_mode, pipe_table
+from sim.placement import random_placement, wall_positions
+
+DENSITY = 0.375  # spheres per unit length, the paper's N / Lz = 30 / 80
+
+
+def _box(n):
+    return (6.0, 2.0, n / DENSITY)
+
+
+def _pos3(xz):
+    return np.column_stack([xz[:, 0], np.zeros(len(xz)), xz[:, 1]])
+
+
+def _clustered(n, seed):
+    """A chain of 6 touching spheres (gap 1e-6) along z, a near-contact pair
+    across z = 0 (gap 1e-4), side-by-side pair (gap 1e-6) and random others."""
+    box = _box(n)
+    g = 1e-6
+    chain = np.column_stack([np.full(6, 3.0), 10.0 + (2.0 + g) * np.arange(6)])
+    across = np.array([[1.0, 0.5], [1.0, box[2] - 1.5 - 1e-4]])
+    side = np.array([[0.5, 40.0], [2.5 + g, 40.0]])
+    fixed = np.vstack([chain, across, side])
+    rest = random_placement(n - len(fixed), box, seed, wall=fixed)
+    return np.vstack([fixed, rest])
+
+
+def test_mean_mode_closed_form_equals_its_fourier_series():
+    # (6 pi / V) sum_{j != 0} cos(k dz) (sin k / k)^2 / k^2, k = 2 pi j / Lz,
+    # summed to j = 2e5: the tail, ~ (6 pi / V) (Lz / 2 pi)^4 / (3 j^3), is
+    # 2e-11 at Lz = 800 (measured difference 2.1e-11, relative 2e-13)
+    for lz in (80.0, 800.0):
+        box = (6.0, 2.0, lz)
+        dz = np.array([0.0, 0.3, 1.0, 1.99, 2.0, 2.5, 7.0, 33.0, lz / 2])
+        k = 2 * np.pi * np.arange(1, 200001) / lz
+        w = (np.sin(k) / k) ** 2 / k ** 2
+        series = 2 * 6 * np.pi / (6.0 * 2.0 * lz) * np.array([np.sum(np.cos(k * d) * w)
+                                                              for d in dz])
+        mm = mean_mode(dz, box)
+        assert np.max(np.abs(mm - series) / np.abs(mm)) < 1e-12
+        # periodic and even
+        np.testing.assert_allclose(mean_mode(-dz + 3 * lz, box), mean_mode(dz, box),
+                                   rtol=0, atol=1e-12)
+
+
+def test_mean_mode_is_the_whole_pair_mobility_far_along_the_pipe():
+    # direct Ewald sum (tol 1e-13): beyond |dz| = 30 the remainder is below
+    # 1e-12 (measured 5.4e-13 at 30), so M_xx = M_yy = m(dz), M_zz = M_xz = 0
+    box = (6.0, 2.0, 160.0)
+    dz = np.array([30.0, 41.5, 80.0])
+    for dx in (0.0, 1.3, 3.0):
+        d = np.column_stack([np.full(3, dx), np.zeros(3), dz])
+        m = ewald.periodic_pair_tensors(d, box, tol=1e-13)
+        mm = mean_mode(dz, box)
+        assert np.max(np.abs(m[:, 0, 0] - mm)) < 1e-10
+        assert np.max(np.abs(m[:, 1, 1] - mm)) < 1e-10
+        assert np.max(np.abs(m[:, 2, 2])) < 1e-10
+        assert np.max(np.abs(m[:, 0, 2])) < 1e-10
+
+
+def test_cut_off_follows_the_tolerance_and_not_the_pipe_length():
+    cuts = [pipe_table(6.0, 2.0, tol).z_cut for tol in (1e-8, 1e-10, 1e-12)]
+    # the remainder falls by exp(-2 pi / 6) ~ 0.35 per a: ~2.2 a per decade
+    assert cuts[0] < cuts[1] < cuts[2]
+    assert 3.0 < cuts[1] - cuts[0] < 6.0 and 3.0 < cuts[2] - cuts[1] < 6.0
+    t = pipe_table(6.0, 2.0, 1e-10)
+    assert t.max_remainder_at_cut <= 1e-10
+
+
+@pytest.mark.parametrize("n", [30, 120])
+def test_pipe_mobility_matrix_matches_the_direct_ewald_sum(n):
+    box = _box(n)
+    xz = random_placement(n, box, 3)
+    from sim.mobility import inplane_from_full
+    md = inplane_from_full(ewald.periodic_mobility(_pos3(xz), box, tol=1e-12))
+    mp = PipeSolver(box, "sd", n).mobility_matrix(xz)
+    # table interpolation at spacing 0.05 (measured 2e-8) plus the dropped
+    # remainder beyond z_cut (<= 1e-10 per pair)
+    assert np.max(np.abs(mp - md)) < 1e-7
+
+
+CASES = [(30, "random"), (120, "random"), (300, "random"), (30, "clustered"),
+         (120, "clustered"), (300, "clustered"), (30, "wall"), (120, "wall")]
+
+
+@pytest.mark.parametrize("hydro", ["rpy", "sd"])
+@pytest.mark.parametrize("n, kind", CASES)
+def test_pipe_terminal_velocities_match_the_dense_direct_ewald_path(n, kind, hydro):
+    box = _box(n)
+    fixed = np.zeros(n, bool)
+    if kind == "random":
+        xz = random_placement(n, box, n)
+    elif kind == "clustered":
+        xz = _clustered(n, n)
+    else:
+        w = wall_positions(box)
+        xz = np.vstack([random_placement(n, box, n, wall=w), w])
+        fixed = np.r_[fixed, np.ones(len(w), bool)]
+    pos = _pos3(xz)
+    v_dense = terminal_velocities(pos, box, hydro, fixed=fixed, method="direct")
+    v_pipe = terminal_velocities(pos, box, hydro, fixed=fixed, method="pipe")
+    assert np.max(np.abs(v_pipe - v_dense)) < 1e-6
+    assert np.all(v_pipe[fixed] == 0.0)
+
+
+def _plug(n_rows, gap):
+    """Hexagonal plug filling the cross-section: rows of 3 touching across x
+    (and across the periodic x boundary), rows at surface gap ``gap``."""
+    h = math.sqrt((2.0 + gap) ** 2 - 1.0)
+    pts = []
+    for r in range(n_rows):
+        for c in range(3):
+            pts.append([(2.0 * c + (r % 2)) % 6.0, 100.0 + r * h])
+    return np.array(pts)
+
+
+@pytest.mark.parametrize("kind", ["chain", "plug"])
+def test_tight_clusters_are_solved_and_settle_as_one_body(kind):
+    n = 120
+    box = _box(n)
+    if kind == "chain":
+        cl = np.column_stack([np.full(20, 3.0), 50.0 + (2.0 + 1e-6) * np.arange(20)])
+    else:
+        cl = _plug(17, 1e-6)[:50]
+    rest = random_placement(n - len(cl), box, 7, wall=cl + [0.0, 0.0])
+    xz = np.vstack([cl, rest])
+    ps = PipeSolver(box, "sd", n)
+    v = ps.terminal_velocities(xz)
+    assert ps.last["residual"] <= 1e-10 and ps.last["iterations"] >= 1
+    assert np.all(np.isfinite(v))
+    k = len(cl)
+    # the touching spheres move (nearly) rigidly: their z speeds agree to
+    # a few gap_min (lubrication ~ 1/gap resists any relative motion)
+    assert np.ptp(v[:k, 1]) < 1e-4 * np.max(np.abs(v[:k, 1]))
+    v_dense = terminal_velocities(_pos3(xz), box, "sd", method="direct")
+    assert np.max(np.abs(v - v_dense[:, [0, 2]])) < 1e-6
+
+
+def test_rpy_settling_kernel_equals_the_mobility_product():
+    n = 120
+    box = _box(n)
+    xz = random_placement(n, box, 11)
+    ps = PipeSolver(box, "rpy", n)
+    f = np.zeros(2 * n)
+    f[1::2] = -1.0
+    v = ps.terminal_velocities(xz)
+    np.testing.assert_allclose(v.ravel(), ps.mobility_matrix(xz) @ f, rtol=0, atol=1e-12)
+
+
+def test_a_solve_that_does_not_converge_is_a_hydro_error():
+    # a preconditioner without most of the far field, one iteration allowed
+    n = 120
+    box = _box(n)
+    xz = _clustered(n, 1)
+    ps = PipeSolver(box, "sd", n, z_precond=3.0, maxiter=1)
+    with pytest.raises(HydroError, match="did not converge: relative residual"):
+        ps.terminal_velocities(xz)
+    # with enough iterations the same preconditioner gets there (GMRES)
+    ps = PipeSolver(box, "sd", n, z_precond=3.0, maxiter=200)
+    v = ps.terminal_velocities(xz)
+    assert ps.last["residual"] <= 1e-10 and ps.last["iterations"] > 1
+    v_exact = PipeSolver(box, "sd", n).terminal_velocities(xz)
+    assert np.max(np.abs(v - v_exact)) < 1e-8
+
+
+def test_bad_input_is_a_one_line_value_error():
+    pos = _pos3(random_placement(10, (20.0, 2.0, 200.0), 0))
+    with pytest.raises(ValueError, match="too wide for the pipe path.*method='dense'"):
+        terminal_velocities(pos, (20.0, 2.0, 200.0), "sd", method="pipe")
+    pos = _pos3(random_placement(10, (6.0, 2.0, 40.0), 0))
+    with pytest.raises(ValueError, match="shorter than twice.*method='dense'"):
+        terminal_velocities(pos, (6.0, 2.0, 40.0), "sd", method="pipe")
+    with pytest.raises(ValueError, match="method must be one of"):
+        terminal_velocities(pos, (6.0, 2.0, 40.0), "sd", method="sparse")
+    with pytest.raises(ValueError, match="hydro_method"):
+        SimParams(hydro_method="fast")
+
+
+def test_simulation_steps_on_the_pipe_path_and_auto_keeps_the_paper_cell_dense():
+    assert Simulation(SimParams.preset("b"))._hydro.method == "table"
+    n = 120
+    p = SimParams(n=n, box=_box(n), hydro="sd", st=10.0, hydro_method="pipe", wall=True)
+    s = Simulation(p)
+    assert s._hydro.method == "pipe"
+    vt = s.terminal_velocities()
+    s_dense = Simulation(p.replace(hydro_method="dense"), positions=s.positions)
+    assert np.max(np.abs(vt - s_dense.terminal_velocities())) < 1e-6
+    s.step(3)
+    assert s.step_count == 3 and np.all(np.isfinite(s.positions))
