@@ -7,6 +7,9 @@ wall-second of paper run (b); ``--dt-check`` adds V-bar against dt.
 
 ``granviz bench --out DIR`` (or ``bench charts --out DIR``) - speed against
 accuracy charts (issue 5), written as PNG + JSON.
+
+``granviz bench pipe [--out DIR]`` - the O(N) pipe path against the dense
+path for pipes of 80 to 10240 a (:mod:`granviz.bench_pipe`).
 """
 
 from __future__ import annotations
@@ -20,9 +23,10 @@ HELP = "benchmarks: speed of the core, speed against accuracy"
 
 
 def add_arguments(p):
-    p.add_argument("what", nargs="?", choices=["core", "charts"], default=None,
+    p.add_argument("what", nargs="?", choices=["core", "charts", "pipe"], default=None,
                    help="core: speed of the simulation core; charts: speed-accuracy charts "
-                        "(the default when --out is given)")
+                        "(the default when --out is given); pipe: long pipes, pipe path "
+                        "against dense (--out defaults to assets/bench)")
     p.add_argument("--out", help="directory for the charts (PNG + JSON)")
     p.add_argument("--json", action="store_true", help="print the core figures as JSON")
     p.add_argument("--repeats", type=int, default=5, help="repeats for medians (default 5)")
@@ -97,6 +101,9 @@ def main(args):
         raise CommandError("say what to benchmark: 'granviz bench core' or 'granviz bench --out DIR'")
     if what == "core":
         return _core(args)
+    if what == "pipe":
+        from .bench_pipe import main_pipe
+        return main_pipe(args)
     if not args.out:
         raise CommandError("'granviz bench charts' needs --out DIR")
     try:

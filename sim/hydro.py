@@ -51,18 +51,20 @@ MIN_GAP_FLOOR = 1e-12
 #: smallest number of spheres (mobile + fixed) from which ``method="auto"``
 #: takes the pipe path, per level (None: never). Measured by
 #: ``granviz bench pipe`` in 6 x 2 x (N / 0.375): see the README, "Long pipes".
-PIPE_AUTO_MIN_N = {"rpy": 100, "sd": None}
+PIPE_AUTO_MIN_N = {"rpy": 100, "sd": 100}
 
 METHODS = ("auto", "dense", "pipe", "table", "direct")
 
 
-def choose_method(box, hydro, n_all, method="auto"):
+def choose_method(box, hydro, n_all, method="auto", repeated=False):
     """Resolve ``method`` to "table", "direct" or "pipe" for this cell and N.
 
     "dense" is the tabulated dense path unless the cell is so large that
-    building its table would cost more than the direct sum; "auto" is the
-    pipe path where :data:`PIPE_AUTO_MIN_N` says it is faster and the cell
-    is narrow enough (:func:`sim.pipe.check_pipe_geometry`), else "dense".
+    building its table would cost more than one direct sum (``repeated``:
+    the model serves many configurations, so the table always pays);
+    "auto" is the pipe path where :data:`PIPE_AUTO_MIN_N` says it is faster
+    and the cell is narrow and long enough (:func:`sim.pipe.check_pipe_geometry`),
+    else "dense".
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
@@ -77,7 +79,7 @@ def choose_method(box, hydro, n_all, method="auto"):
             except ValueError:
                 pass
     if method == "dense":
-        method = "table" if box[0] * box[2] <= 4e3 else "direct"
+        method = "table" if repeated or box[0] * box[2] <= 4e3 else "direct"
     return method
 
 
@@ -198,7 +200,7 @@ class HydroModel:
         if direct:
             method = "direct"
         method = choose_method(self.box, hydro, n_mobile if n_all is None else int(n_all),
-                               method)
+                               method, repeated=True)
         self.method = method
         direct = method == "direct"
         self.hydro = hydro

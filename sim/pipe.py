@@ -29,40 +29,51 @@ k_perp = (k_x, k_y) = 0 and the rest:
    with q(z) = (|z| - h(z))/2 and h(z) = 2/3 + z^2/2 - |z|^3/12 for
    |z| < 2 (the triangle's smoothing), q = 0 for |z| >= 2. The polynomial
    part C [G + 1/(3 Lz)] couples every pair; its product with forces is
-   exact and O(N) from prefix sums over the spheres sorted in z.
+   exact and O(N) as the solution of a 1D periodic problem along the
+   spheres sorted in z (below).
 
 2. The rest, R(d) = M(d) - m(dz) e_xx, decays like exp(-2 pi |dz| /
-   max(Lx, Ly)) (the smallest k_perp), measured with :mod:`sim.ewald` in
-   6 x 2 x 80: 1.3e-8 at |dz| = 20, 8.5e-11 at 25, 5.4e-13 at 30. By
-   Poisson summation R in a cell of length Lz is the sum over z-images of
-   the R of an infinite pipe, so for Lz >= 2 z_cut one table over (dx, dz)
-   serves every length (:class:`PipeTable`): it holds the smooth
+   max(Lx, Ly)) (the smallest k_perp; the decay measured with
+   :mod:`sim.ewald` is in the README, "Long pipes"). By Poisson summation
+   R in a cell of length Lz is the sum over z-images of the R of an
+   infinite pipe, so for Lz >= 2 z_cut one table over (dx, dz) serves every
+   length (:class:`PipeTable`): it holds the smooth
    U(d) = R(d) - RPY_free(d) + C q(dz), i.e. the Ewald remainder after the
    nearest image's free RPY tensor (:func:`sim.ewald.periodic_pair_remainder`)
    minus the polynomial C [G + 1/(3 Lz)] of the cell it was computed in.
    The cut-off z_cut is where max |R| falls below the tolerance.
 
-So M(d) = C [G(dz) + 1/(3 Lz)] e_xx (all pairs, prefix sums) +
+So M(d) = C [G(dz) + 1/(3 Lz)] e_xx (all pairs, exactly) +
 [RPY_free(d) + U(d)] (pairs with |dz| < z_cut, the table).
 
 Stokesian dynamics (Brady & Bossis 1988, force-only, as :mod:`sim.hydro`):
 (M^-1 + L) v = F with L the lubrication corrections of :mod:`sim.resistance`
 (pairs within r_lub, found among the same z-sorted neighbours). Written
-without M^-1 as the augmented sparse system in the unknowns G (far-field
-forces), v (velocities) and the prefix sums of the mean mode,
+without M^-1 as an augmented sparse system in the far-field forces G, the
+velocities v and the mean-mode field psi_k = sum_j G_x,j G(z_k - z_j) at
+the spheres:
 
-    v - M G = 0,     G + L v = F (mobile spheres),     v = 0 (fixed spheres),
+    v - M_loc G - C (psi + S / (3 Lz)) e_x = 0,
+    G + L v = F (mobile spheres),   v = 0 (fixed spheres: G free),
 
-whose mean-mode part is exact through the recurrences c_k = c_{k-1} +
-G_x,k-1, d_k = d_{k-1} + t_{k-1} G_x,k-1 (t = z / Lz) and the totals S,
-P1, P2. Every row couples only z-neighbours and the three totals, so a
-sparse LU (SuperLU, X. S. Li 2005) costs about O(N). The near-field
-preconditioning of accelerated Stokesian dynamics (Sierou & Brady 2001)
-is here the factorisation itself; the solution is then checked and
-refined by right-preconditioned GMRES (Saad & Schultz 1986) on the exact
-operator until the relative residual ||b - A x|| / ||b|| is below
-``rtol``, and a solve that does not get there raises
-:class:`sim.linalg.HydroError`.
+where psi is the zero-mean periodic solution of psi'' = S / Lz with a jump
+-G_x,k of psi' at each sphere (S = sum G_x): the defining 1D problem of the
+Green's function G, written in z order through the mean slopes s_k between
+neighbours (:func:`_assemble`), so that no row divides by a gap. Every row
+couples z-neighbours only, apart from S and the zero-mean row, and a sparse
+LU (SuperLU; X. S. Li, ACM TOMS 31, 302, 2005) factorises it; the cyclic
+wrap in z is an ordinary fill-in for its minimum-degree ordering. (Writing
+the mean mode instead through prefix sums c_k = sum_{j<k} G_x,j, the
+semiseparable form, gives the same product but an LU that is unstable
+without pivoting and fills in with it.) The solution is then checked and,
+if needed, refined by right-preconditioned GMRES (Saad & Schultz 1986) on
+the exact operator, the factorisation as preconditioner (as the
+near-field preconditioner of accelerated Stokesian dynamics, Sierou &
+Brady 2001, but here of the whole system), until the relative residual
+||b - A x|| / ||b|| is at most ``rtol``; a solve that does not get there
+raises :class:`sim.linalg.HydroError`. The rpy level without fixed spheres
+needs no solve: v = M F is one pass over the pairs (F = -e_z has no x
+component, so the mean mode drops out).
 """
 
 from __future__ import annotations
@@ -417,35 +428,38 @@ def _settle_rpy(pi, pj, mob, szz, n, out):
 
 
 # Layout of the augmented system: per sphere k (z-sorted) six unknowns
-# [G_x, G_z, v_x, v_z, c, d] at 6 k, then the totals S, P1, P2 at 6 n.
+# [G_x, G_z, v_x, v_z, psi, s] at 6 k, then the total S = sum G_x at 6 n.
 @njit(cache=True, nogil=True)
-def _assemble(t, lz, cl, fixed, pi, pj, mob, use_mob, sxx, szz, lub, lub_self, sd,
+def _assemble(z, lz, cm, fixed, pi, pj, mob, use_mob, sxx, szz, lub, lub_self, sd,
               rows, cols, vals):
     """Triplets (rows, cols, vals) of the augmented system; returns their count.
 
-    ``use_mob`` (npair,) bool selects the far-field pairs that enter (all of
-    them for the operator, the nearer ones for a cheaper preconditioner).
-    Row equations (module docstring): A-rows v - M G = 0, B-rows G + L v =
-    F (mobile) or v = 0 (fixed), the prefix-sum recurrences and the totals.
+    Rows (module docstring): A-rows v - M_loc G - C (psi + S / (3 Lz)) e_x
+    = 0; B-rows G + L v = F (mobile) or v = 0 (fixed); the mean mode psi_k
+    = sum_j G_x,j G(z_k - z_j) through its defining 1D problem, with h_k =
+    z_{k+1} - z_k (cyclic), s_k the mean slope on (z_k, z_{k+1}) and kappa =
+    S / Lz its curvature: psi_{k+1} - psi_k - h_k s_k = 0 and s_k - s_{k-1}
+    + G_x,k - kappa (h_k + h_{k-1}) / 2 = 0 (the jump of G' at a sphere),
+    the second for k = 0 replaced by the zero mean sum_k [h_k (psi_k +
+    psi_{k+1}) / 2 - kappa h_k^3 / 12] = 0; and S - sum G_x = 0. No row
+    divides by a gap h, so coincident z are harmless. ``use_mob`` (npair,)
+    bool selects the far-field pairs that enter.
     """
-    n = t.shape[0]
+    n = z.shape[0]
     q = 0
-    gs = 6 * n  # S, P1, P2
+    gs = 6 * n
     for k in range(n):
         b = 6 * k
-        tk = t[k]
-        # A rows: v - M_loc G - C Lz [mean-mode polynomial via the prefix sums]
+        kn = k + 1 if k + 1 < n else 0
+        kp = k - 1 if k > 0 else n - 1
+        hk = z[kn] - z[k] if k + 1 < n else z[0] + lz - z[k]
+        hp = z[k] - z[kp] if k > 0 else z[k] + lz - z[n - 1]
         rows[q] = b; cols[q] = b + 2; vals[q] = 1.0; q += 1
         rows[q] = b + 1; cols[q] = b + 3; vals[q] = 1.0; q += 1
         rows[q] = b; cols[q] = b; vals[q] = -sxx; q += 1
         rows[q] = b + 1; cols[q] = b + 1; vals[q] = -szz; q += 1
-        alpha = tk * tk / 2.0 + tk / 2.0 + 1.0 / 12.0 + 1.0 / (3.0 * lz * lz)
-        rows[q] = b; cols[q] = gs; vals[q] = -cl * alpha; q += 1
-        rows[q] = b; cols[q] = gs + 1; vals[q] = cl * (tk + 0.5); q += 1
-        rows[q] = b; cols[q] = gs + 2; vals[q] = -cl * 0.5; q += 1
-        rows[q] = b; cols[q] = b + 4; vals[q] = cl * tk; q += 1
-        rows[q] = b; cols[q] = b + 5; vals[q] = -cl; q += 1
-        # B rows
+        rows[q] = b; cols[q] = b + 4; vals[q] = -cm; q += 1
+        rows[q] = b; cols[q] = gs; vals[q] = -cm / (3.0 * lz); q += 1
         if fixed[k]:
             rows[q] = b + 2; cols[q] = b + 2; vals[q] = 1.0; q += 1
             rows[q] = b + 3; cols[q] = b + 3; vals[q] = 1.0; q += 1
@@ -457,24 +471,20 @@ def _assemble(t, lz, cl, fixed, pi, pj, mob, use_mob, sxx, szz, lub, lub_self, s
                 rows[q] = b + 2; cols[q] = b + 3; vals[q] = lub_self[1]; q += 1
                 rows[q] = b + 3; cols[q] = b + 2; vals[q] = lub_self[1]; q += 1
                 rows[q] = b + 3; cols[q] = b + 3; vals[q] = lub_self[2]; q += 1
-        # prefix sums: c_k = c_{k-1} + G_x,k-1 ; d_k = d_{k-1} + t_{k-1} G_x,k-1
-        rows[q] = b + 4; cols[q] = b + 4; vals[q] = 1.0; q += 1
-        rows[q] = b + 5; cols[q] = b + 5; vals[q] = 1.0; q += 1
+        # psi row: psi_{k+1} - psi_k - h_k s_k = 0
+        rows[q] = b + 4; cols[q] = 6 * kn + 4; vals[q] = 1.0; q += 1
+        rows[q] = b + 4; cols[q] = b + 4; vals[q] = -1.0; q += 1
+        rows[q] = b + 4; cols[q] = b + 5; vals[q] = -hk; q += 1
         if k > 0:
-            rows[q] = b + 4; cols[q] = b - 2; vals[q] = -1.0; q += 1
-            rows[q] = b + 4; cols[q] = b - 6; vals[q] = -1.0; q += 1
-            rows[q] = b + 5; cols[q] = b - 1; vals[q] = -1.0; q += 1
-            rows[q] = b + 5; cols[q] = b - 6; vals[q] = -t[k - 1]; q += 1
-        # P2 = sum t^2 G_x
-        rows[q] = gs + 2; cols[q] = b; vals[q] = -tk * tk; q += 1
-    b = 6 * (n - 1)
+            rows[q] = b + 5; cols[q] = b + 5; vals[q] = 1.0; q += 1
+            rows[q] = b + 5; cols[q] = 6 * kp + 5; vals[q] = -1.0; q += 1
+            rows[q] = b + 5; cols[q] = b; vals[q] = 1.0; q += 1
+            rows[q] = b + 5; cols[q] = gs; vals[q] = -(hk + hp) / (2.0 * lz); q += 1
+        # zero mean (row 5 of sphere 0): h_k (psi_k + psi_{k+1}) / 2 terms
+        rows[q] = 5; cols[q] = b + 4; vals[q] = 0.5 * (hk + hp); q += 1
+        rows[q] = 5; cols[q] = gs; vals[q] = -hk * hk * hk / (12.0 * lz); q += 1
+        rows[q] = gs; cols[q] = b; vals[q] = -1.0; q += 1
     rows[q] = gs; cols[q] = gs; vals[q] = 1.0; q += 1
-    rows[q] = gs; cols[q] = b + 4; vals[q] = -1.0; q += 1
-    rows[q] = gs; cols[q] = b; vals[q] = -1.0; q += 1
-    rows[q] = gs + 1; cols[q] = gs + 1; vals[q] = 1.0; q += 1
-    rows[q] = gs + 1; cols[q] = b + 5; vals[q] = -1.0; q += 1
-    rows[q] = gs + 1; cols[q] = b; vals[q] = -t[n - 1]; q += 1
-    rows[q] = gs + 2; cols[q] = gs + 2; vals[q] = 1.0; q += 1
     for p in range(pi.shape[0]):
         if not use_mob[p]:
             continue
@@ -572,6 +582,11 @@ def _gmres(matvec, psolve, b, x, rtol, maxiter, restart=30):
     return x, res, its
 
 
+#: SuperLU settings of the factorisation (scipy.sparse.linalg.splu)
+LU_OPTIONS = {"permc_spec": "MMD_AT_PLUS_A", "diag_pivot_thresh": 1e-4,
+              "options": {"SymmetricMode": True}}
+
+
 class PipeSolver:
     """Terminal velocities of a monolayer in a long narrow pipe (the pipe path).
 
@@ -629,6 +644,7 @@ class PipeSolver:
             else np.zeros(3)
         self.timings = {"mobility": 0.0, "lubrication": 0.0, "solve": 0.0}
         self.last = {"iterations": 0, "residual": 0.0, "n_pairs": 0, "n_lub_pairs": 0}
+        self.lu_options = dict(LU_OPTIONS)
 
     def _sorted(self, xz_all):
         lx, _, lz = self.box
@@ -719,16 +735,15 @@ class PipeSolver:
         t2 = time.perf_counter()
         tm["lubrication"] += t2 - t1
         fixed = order >= nm
-        size = 6 * n + 3
-        cap = 22 * n + 7 + 8 * len(pi) + (16 * len(pi) if sd else 0)
+        size = 6 * n + 1
+        cap = 24 * n + 1 + 8 * len(pi) + (16 * len(pi) if sd else 0)
         rows = np.empty(cap, np.int64)
         cols = np.empty(cap, np.int64)
         vals = np.empty(cap)
-        t = z / lz
-        cl = 6.0 * math.pi / (lx * ly) * lz
+        cm = 6.0 * math.pi / (lx * ly)
         tab = self.table
         use_all = np.ones(len(pi), np.bool_)
-        q = _assemble(t, lz, cl, fixed, pi, pj, mob, use_all, tab.self_xx, tab.self_zz, lub,
+        q = _assemble(z, lz, cm, fixed, pi, pj, mob, use_all, tab.self_xx, tab.self_zz, lub,
                       self.lub_self, sd, rows, cols, vals)
         a = sp.csc_matrix((vals[:q], (rows[:q], cols[:q])), shape=(size, size))
         if self.z_precond is None or self.z_precond >= tab.z_cut:
@@ -736,14 +751,14 @@ class PipeSolver:
         else:
             near = np.abs(z[pi] - z[pj])
             near = np.minimum(near, lz - near) < self.z_precond
-            q2 = _assemble(t, lz, cl, fixed, pi, pj, mob, near, tab.self_xx, tab.self_zz, lub,
+            q2 = _assemble(z, lz, cm, fixed, pi, pj, mob, near, tab.self_xx, tab.self_zz, lub,
                            self.lub_self, sd, rows, cols, vals)
             p = sp.csc_matrix((vals[:q2], (rows[:q2], cols[:q2])), shape=(size, size))
         b = np.zeros(size)
         mob_rows = 6 * np.flatnonzero(~fixed) + 3
         b[mob_rows] = -1.0
         try:
-            lu = splu(p, permc_spec="COLAMD")
+            lu = splu(p, **self.lu_options)
         except RuntimeError as exc:
             raise HydroError(f"the pipe-path system is singular ({exc}); the configuration "
                              "may overlap or be singular") from None

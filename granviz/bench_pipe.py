@@ -1,0 +1,253 @@
+"""Speed of the pipe path (:mod:`sim.pipe`): the figures behind ``granviz bench pipe``.
+
+Pipes of Lz = 80 ... 10240 at the paper's density N = 0.375 Lz (N = 30 ...
+3840) in a 6 x 2 x Lz cell. For each: microseconds per sd step on the pipe
+path split into its parts (mobility = z-sorted pairs and their table
+blocks, lubrication, solve = sparse assembly, factorisation and GMRES check,
+collisions = the event sweep), the GMRES iteration count and final residual,
+rpy on the pipe path, and the dense path (tabulated mobility, two Cholesky
+factorisations) where it fits, all in the same run and as medians over
+repeats. BLAS is limited to one thread. Writes ``pipe_scaling.json`` and
+``pipe_scaling.png`` (cost per step against N, both paths, a line of slope 1).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import sys
+import time
+
+import numpy as np
+
+LENGTHS = (80.0, 320.0, 800.0, 1280.0, 5120.0, 10240.0)
+DENSITY = 0.375  # spheres per a of pipe: the paper's 30 in 80
+
+
+@contextlib.contextmanager
+def _one_thread():
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover
+        yield
+        return
+    with threadpool_limits(limits=1):
+        yield
+
+
+def _state(n, lz, seed=0, settle=20):
+    """A configuration of run (b)'s kind: random placement, then a few rpy steps."""
+    from sim import SimParams, Simulation
+    p = SimParams(n=n, box=(6.0, 2.0, lz), hydro="rpy", st=10.0, seed=seed,
+                  hydro_method="pipe" if n >= 100 else "dense")
+    s = Simulation(p)
+    s.step(settle)
+    return s.positions
+
+
+def _median(xs):
+    return float(np.median(np.asarray(xs, float)))
+
+
+def pipe_step(n, lz, hydro="sd", repeats=3, steps=2, positions=None):
+    """us per step on the pipe path (Simulation, hydro_method="pipe"), split in parts."""
+    from sim import SimParams, Simulation
+    p = SimParams(n=n, box=(6.0, 2.0, lz), hydro=hydro, st=10.0, hydro_method="pipe")
+    s = Simulation(p, positions=positions)
+    s.step(1)  # compile and build the table
+    parts = {k: [] for k in ("total", "mobility", "lubrication", "solve", "collisions")}
+    its, res = [], []
+    for _ in range(repeats):
+        before = dict(s.timings)
+        t0 = time.perf_counter()
+        s.step(steps)
+        parts["total"].append((time.perf_counter() - t0) / steps)
+        for k in ("mobility", "lubrication", "solve", "collisions"):
+            parts[k].append((s.timings[k] - before[k]) / steps)
+        pipe = s._hydro.pipe
+        its.append(pipe.last["iterations"])
+        res.append(pipe.last["residual"])
+    out = {k + "_us": 1e6 * _median(v) for k, v in parts.items()}
+    out.update(n=n, lz=lz, iterations=int(max(its)), residual=float(max(res)),
+               n_pairs=int(s._hydro.pipe.last["n_pairs"]),
+               z_cut=float(s._hydro.pipe.table.z_cut))
+    return out
+
+
+def dense_step(n, lz, hydro="sd", repeats=3, steps=2, positions=None):
+    """us per step on today's dense path (compiled, table far field); None if it does not fit."""
+    from sim import SimParams, Simulation
+    p = SimParams(n=n, box=(6.0, 2.0, lz), hydro=hydro, st=10.0, hydro_method="dense")
+    t0 = time.perf_counter()
+    s = Simulation(p, positions=positions)
+    build = time.perf_counter() - t0
+    s.step(1)
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        s.step(steps)
+        ts.append((time.perf_counter() - t0) / steps)
+    s.profile = True
+    s.step(1)  # the part-by-part path compiles on first use
+    before = dict(s.timings)
+    s.step(1)
+    prof = {k + "_us": 1e6 * (s.timings[k] - before[k]) for k in
+            ("mobility", "lubrication", "solve", "collisions")}
+    return {"n": n, "lz": lz, "total_us": 1e6 * _median(ts), "setup_s": build, **prof}
+
+
+def run(lengths=LENGTHS, repeats=3, dense_max_n=1920, log=print):
+    """All figures of ``granviz bench pipe`` as a dict."""
+    res = {"density": DENSITY, "cross_section": [6.0, 2.0], "repeats": repeats,
+           "pipe": {"sd": [], "rpy": []}, "dense": {"sd": [], "rpy": []},
+           "cpu_count": os.cpu_count()}
+    with _one_thread():
+        for lz in lengths:
+            n = int(round(DENSITY * lz))
+            log(f"Lz = {lz:g}, N = {n}: configuration ...")
+            pos = _state(n, lz)
+            for hydro in ("sd", "rpy"):
+                log(f"  pipe {hydro} ...")
+                res["pipe"][hydro].append(pipe_step(n, lz, hydro, repeats, positions=pos))
+                if n <= dense_max_n:
+                    log(f"  dense {hydro} ...")
+                    reps = repeats if n <= 480 else 1
+                    res["dense"][hydro].append(dense_step(n, lz, hydro, reps, positions=pos))
+    sd = res["pipe"]["sd"]
+    per = {d["n"]: d["total_us"] / d["n"] for d in sd}
+    hyd = {d["n"]: (d["total_us"] - d["collisions_us"]) / d["n"] for d in sd}
+    if 300 in per and 3840 in per:
+        res["per_sphere_ratio_3840_300"] = per[3840] / per[300]
+        res["per_sphere_ratio_3840_300_hydro_only"] = hyd[3840] / hyd[300]
+    ns = np.array([d["n"] for d in sd], float)
+    if len(ns) >= 2:
+        for key in ("total_us", "solve_us", "mobility_us", "collisions_us"):
+            y = np.array([d[key] for d in sd])
+            sel = ns >= 300
+            if sel.sum() >= 2 and np.all(y[sel] > 0):
+                res.setdefault("exponents_from_n300", {})[key] = float(
+                    np.polyfit(np.log(ns[sel]), np.log(y[sel]), 1)[0])
+    return res
+
+
+def plot(res, path):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(13.0, 5.6), dpi=100, layout="constrained")
+    FigureCanvasAgg(fig)
+    ax, ax2 = fig.subplots(1, 2)
+    sd = res["pipe"]["sd"]
+    n = np.array([d["n"] for d in sd], float)
+    colors = {"total": "black", "mobility": "tab:blue", "lubrication": "tab:green",
+              "solve": "tab:red", "collisions": "tab:orange"}
+    for k, c in colors.items():
+        y = np.array([d[k + "_us"] for d in sd])
+        ax.plot(n, np.maximum(y, 1e-1), "-o", ms=4, color=c, lw=2 if k == "total" else 1.1,
+                label=f"pipe sd: {k}")
+    rp = res["pipe"]["rpy"]
+    ax.plot([d["n"] for d in rp], [d["total_us"] for d in rp], "--s", ms=4, color="0.35",
+            label="pipe rpy: total")
+    for h, m in (("sd", "^"), ("rpy", "v")):
+        d = res["dense"][h]
+        if d:
+            ax.plot([x["n"] for x in d], [x["total_us"] for x in d], ":" + m, ms=6,
+                    color="tab:purple" if h == "sd" else "tab:pink", label=f"dense {h}: total")
+    i0 = int(np.argmin(np.abs(n - 300))) if len(n) else 0
+    if len(n):
+        y0 = sd[i0]["total_us"]
+        xs = np.array([n.min(), n.max()])
+        ax.plot(xs, y0 * xs / n[i0], "-", color="0.7", lw=3, alpha=0.6, zorder=0,
+                label="slope 1 (through pipe sd at N = 300)")
+    ax.axhline(30e3, color="tab:red", lw=0.8, ls="--")
+    ax.text(n.min() if len(n) else 30, 33e3, "target: sd 30 ms at N = 3840", fontsize=8,
+            color="tab:red")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("N (Lz = N / 0.375 in 6 x 2 x Lz)")
+    ax.set_ylabel("wall µs per step (one thread)")
+    ax.set_title("(a) cost per step against N", fontsize=11)
+    ax.legend(fontsize=7.5, loc="upper left")
+    ax.grid(True, which="major", alpha=0.3)
+    for d, lab, st in ((sd, "pipe sd", "-o"), (rp, "pipe rpy", "--s"),
+                       (res["dense"]["sd"], "dense sd", ":^")):
+        if d:
+            ax2.plot([x["n"] for x in d], [x["total_us"] / x["n"] for x in d], st, label=lab)
+    for x in sd:
+        ax2.annotate(f"{x['iterations']} it.", (x["n"], x["total_us"] / x["n"]), fontsize=7,
+                     xytext=(3, 4), textcoords="offset points")
+    ax2.set_xscale("log")
+    ax2.set_yscale("log")
+    ax2.set_xlabel("N")
+    ax2.set_ylabel("wall µs per sphere-step")
+    ax2.set_title("(b) cost per sphere and step (flat = linear cost)", fontsize=11)
+    ax2.legend(fontsize=8)
+    ax2.grid(True, which="major", alpha=0.3)
+    fig.suptitle("granviz bench pipe: the O(N) pipe path against the dense path", fontsize=12)
+    fig.savefig(path)
+    return path
+
+
+def _clean(x):
+    if isinstance(x, dict):
+        return {str(k): _clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_clean(v) for v in x]
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, (np.floating, float)):
+        v = float(x)
+        return v if math.isfinite(v) else None
+    return x
+
+
+def print_table(res, out=sys.stdout):
+    p = lambda *a: print(*a, file=out)  # noqa: E731
+    p(f"granviz bench pipe: 6 x 2 x Lz at N = {res['density']} Lz, medians of "
+      f"{res['repeats']} repeats, one thread; us per step")
+    p(f"{'N':>6s} {'Lz':>7s} {'sd total':>10s} {'mobility':>9s} {'lubric.':>9s} {'solve':>10s} "
+      f"{'collis.':>10s} {'it':>3s} {'residual':>9s} {'rpy':>9s} {'rpy far':>8s} {'dense sd':>10s} "
+      f"{'dense rpy':>10s}")
+    p("(sd parts: mobility, lubric., solve, collis.; 'rpy far' is the rpy step's far field "
+      "alone; collisions are the event sweep over all pairs)")
+    dsd = {d["n"]: d for d in res["dense"]["sd"]}
+    drp = {d["n"]: d for d in res["dense"]["rpy"]}
+    rpy = {d["n"]: d for d in res["pipe"]["rpy"]}
+    for d in res["pipe"]["sd"]:
+        n = d["n"]
+        ds = f"{dsd[n]['total_us']:10.0f}" if n in dsd else f"{'-':>10s}"
+        dr = f"{drp[n]['total_us']:10.0f}" if n in drp else f"{'-':>10s}"
+        p(f"{n:6d} {d['lz']:7.0f} {d['total_us']:10.0f} {d['mobility_us']:9.0f} "
+          f"{d['lubrication_us']:9.0f} {d['solve_us']:10.0f} {d['collisions_us']:10.0f} "
+          f"{d['iterations']:3d} {d['residual']:9.1e} {rpy[n]['total_us']:9.0f} "
+          f"{rpy[n]['mobility_us']:8.0f} {ds} {dr}")
+    if "per_sphere_ratio_3840_300" in res:
+        p(f"per sphere-step, N = 3840 against N = 300: {res['per_sphere_ratio_3840_300']:.2f}x "
+          f"(hydrodynamics alone {res['per_sphere_ratio_3840_300_hydro_only']:.2f}x)")
+    if "exponents_from_n300" in res:
+        p("power law from N = 300: " + ", ".join(
+            f"{k[:-3]} N^{v:.2f}" for k, v in res["exponents_from_n300"].items()))
+
+
+def main_pipe(args):
+    """``granviz bench pipe [--out DIR] [--repeats R] [--quick]``."""
+    out_dir = args.out or os.path.join("assets", "bench")
+    os.makedirs(out_dir, exist_ok=True)
+    quick = getattr(args, "quick", False)
+    lengths = LENGTHS[:3] if quick else LENGTHS
+    reps = 1 if quick else max(1, args.repeats)
+    log = (lambda *a: None) if args.json else (lambda *a: print(*a, file=sys.stderr, flush=True))
+    res = run(lengths, repeats=reps, dense_max_n=480 if quick else 1920, log=log)
+    res = _clean(res)
+    with open(os.path.join(out_dir, "pipe_scaling.json"), "w", encoding="utf-8") as fh:
+        json.dump(res, fh, indent=1)
+        fh.write("\n")
+    plot(res, os.path.join(out_dir, "pipe_scaling.png"))
+    if args.json:
+        print(json.dumps(res, indent=1))
+    else:
+        print_table(res)
+        print(f"wrote {os.path.join(out_dir, 'pipe_scaling.json')} and pipe_scaling.png")
+    return 0
