@@ -582,9 +582,13 @@ def _gmres(matvec, psolve, b, x, rtol, maxiter, restart=30):
     return x, res, its
 
 
-#: SuperLU settings of the factorisation (scipy.sparse.linalg.splu)
+#: SuperLU settings of the factorisation (scipy.sparse.linalg.splu): minimum
+#: degree on A + A^T, a diagonal pivot unless it is below 1e-4 of its column
+#: (measured fastest; the reasons are in the README, "Long pipes")
 LU_OPTIONS = {"permc_spec": "MMD_AT_PLUS_A", "diag_pivot_thresh": 1e-4,
               "options": {"SymmetricMode": True}}
+#: the fallback: column minimum degree with partial pivoting (slower, more fill)
+LU_PIVOTED = {"permc_spec": "COLAMD", "diag_pivot_thresh": 1.0}
 
 
 class PipeSolver:
@@ -621,7 +625,8 @@ class PipeSolver:
     last : dict
         Of the last solve: "iterations" (preconditioner applications),
         "residual" (relative), "n_pairs" (far-field pairs within z_cut),
-        "n_lub_pairs" (pair images in the lubrication).
+        "n_lub_pairs" (pair images in the lubrication), "lu" (which
+        factorisation served: "fast", or "pivoted" when the fast one failed).
     """
 
     def __init__(self, box, hydro, n_mobile, *, tol=1e-10, spacing=PIPE_SPACING, r_lub=4.0,
@@ -719,7 +724,8 @@ class PipeSolver:
         order, x, z, pi, pj, mob = self.pairs(xz_all)
         t1 = time.perf_counter()
         tm["mobility"] += t1 - t0
-        self.last = {"iterations": 0, "residual": 0.0, "n_pairs": len(pi), "n_lub_pairs": 0}
+        self.last = {"iterations": 0, "residual": 0.0, "n_pairs": len(pi), "n_lub_pairs": 0,
+                     "lu": None}
         if self.hydro == "rpy" and n == nm:
             out = np.empty((n, 2))
             _settle_rpy(pi, pj, mob, self.table.self_zz, n, out)
@@ -757,18 +763,33 @@ class PipeSolver:
         b = np.zeros(size)
         mob_rows = 6 * np.flatnonzero(~fixed) + 3
         b[mob_rows] = -1.0
-        try:
-            lu = splu(p, **self.lu_options)
-        except RuntimeError as exc:
-            raise HydroError(f"the pipe-path system is singular ({exc}); the configuration "
-                             "may overlap or be singular") from None
-        xs = lu.solve(b)
-        xs, res, its = _gmres(a.dot, lu.solve, b, xs, self.rtol, self.maxiter)
-        its += 1
+        its = 0
+        res = math.inf
+        err = None
+        # the fast factorisation pivots only on tiny diagonals; should it
+        # fail or leave GMRES short, the partially pivoted one is tried
+        for kind, opts in (("fast", self.lu_options), ("pivoted", LU_PIVOTED)):
+            try:
+                lu = splu(p, **opts)
+            except RuntimeError as exc:
+                err = exc
+                continue
+            with np.errstate(all="ignore"):
+                xs = lu.solve(b)
+                if not np.all(np.isfinite(xs)):
+                    xs = np.zeros(size)
+                xs, res, k = _gmres(a.dot, lu.solve, b, xs, self.rtol, self.maxiter - its)
+            its += k + 1
+            self.last["lu"] = kind
+            if res <= self.rtol:
+                break
         self.last["iterations"] = its
         self.last["residual"] = res
         tm["solve"] += time.perf_counter() - t2
         if not (res <= self.rtol):
+            if err is not None and not math.isfinite(res):
+                raise HydroError(f"the pipe-path system is singular ({err}); the configuration "
+                                 "may overlap or be singular")
             raise HydroError(f"the pipe-path solve did not converge: relative residual {res:.2e} "
                              f"after {its} iterations (tolerance {self.rtol:g})")
         vs = xs[:6 * n].reshape(n, 6)[:, 2:4]
