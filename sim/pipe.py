@@ -59,7 +59,9 @@ the spheres:
 where psi is the zero-mean periodic solution of psi'' = S / Lz with a jump
 -G_x,k of psi' at each sphere (S = sum G_x): the defining 1D problem of the
 Green's function G, written in z order through the mean slopes s_k between
-neighbours (:func:`_assemble`), so that no row divides by a gap. Every row
+neighbours, so that no row divides by a gap. The velocities are eliminated
+(v = M_loc G + C (psi + S / (3 Lz)) e_x substituted into the force balance,
+:func:`_assemble_reduced`), leaving four unknowns per sphere. Every row
 couples z-neighbours only, apart from S and the zero-mean row, and a sparse
 LU (SuperLU; X. S. Li, ACM TOMS 31, 302, 2005) factorises it; the cyclic
 wrap in z is an ordinary fill-in for its minimum-degree ordering. (Writing
@@ -429,104 +431,6 @@ def _settle_rpy(pi, pj, mob, szz, n, out):
 
 # Layout of the augmented system: per sphere k (z-sorted) six unknowns
 # [G_x, G_z, v_x, v_z, psi, s] at 6 k, then the total S = sum G_x at 6 n.
-@njit(cache=True, nogil=True)
-def _assemble(z, lz, cm, fixed, pi, pj, mob, use_mob, sxx, szz, lub, lub_self, sd,
-              rows, cols, vals):
-    """Triplets (rows, cols, vals) of the augmented system; returns their count.
-
-    Rows (module docstring): A-rows v - M_loc G - C (psi + S / (3 Lz)) e_x
-    = 0; B-rows G + L v = F (mobile) or v = 0 (fixed); the mean mode psi_k
-    = sum_j G_x,j G(z_k - z_j) through its defining 1D problem, with h_k =
-    z_{k+1} - z_k (cyclic), s_k the mean slope on (z_k, z_{k+1}) and kappa =
-    S / Lz its curvature: psi_{k+1} - psi_k - h_k s_k = 0 and s_k - s_{k-1}
-    + G_x,k - kappa (h_k + h_{k-1}) / 2 = 0 (the jump of G' at a sphere),
-    the second for k = 0 replaced by the zero mean sum_k [h_k (psi_k +
-    psi_{k+1}) / 2 - kappa h_k^3 / 12] = 0; and S - sum G_x = 0. No row
-    divides by a gap h, so coincident z are harmless. ``use_mob`` (npair,)
-    bool selects the far-field pairs that enter.
-    """
-    n = z.shape[0]
-    q = 0
-    gs = 6 * n
-    for k in range(n):
-        b = 6 * k
-        kn = k + 1 if k + 1 < n else 0
-        kp = k - 1 if k > 0 else n - 1
-        hk = z[kn] - z[k] if k + 1 < n else z[0] + lz - z[k]
-        hp = z[k] - z[kp] if k > 0 else z[k] + lz - z[n - 1]
-        rows[q] = b; cols[q] = b + 2; vals[q] = 1.0; q += 1
-        rows[q] = b + 1; cols[q] = b + 3; vals[q] = 1.0; q += 1
-        rows[q] = b; cols[q] = b; vals[q] = -sxx; q += 1
-        rows[q] = b + 1; cols[q] = b + 1; vals[q] = -szz; q += 1
-        rows[q] = b; cols[q] = b + 4; vals[q] = -cm; q += 1
-        rows[q] = b; cols[q] = gs; vals[q] = -cm / (3.0 * lz); q += 1
-        if fixed[k]:
-            rows[q] = b + 2; cols[q] = b + 2; vals[q] = 1.0; q += 1
-            rows[q] = b + 3; cols[q] = b + 3; vals[q] = 1.0; q += 1
-        else:
-            rows[q] = b + 2; cols[q] = b; vals[q] = 1.0; q += 1
-            rows[q] = b + 3; cols[q] = b + 1; vals[q] = 1.0; q += 1
-            if sd:
-                rows[q] = b + 2; cols[q] = b + 2; vals[q] = lub_self[0]; q += 1
-                rows[q] = b + 2; cols[q] = b + 3; vals[q] = lub_self[1]; q += 1
-                rows[q] = b + 3; cols[q] = b + 2; vals[q] = lub_self[1]; q += 1
-                rows[q] = b + 3; cols[q] = b + 3; vals[q] = lub_self[2]; q += 1
-        # psi row: psi_{k+1} - psi_k - h_k s_k = 0
-        rows[q] = b + 4; cols[q] = 6 * kn + 4; vals[q] = 1.0; q += 1
-        rows[q] = b + 4; cols[q] = b + 4; vals[q] = -1.0; q += 1
-        rows[q] = b + 4; cols[q] = b + 5; vals[q] = -hk; q += 1
-        if k > 0:
-            rows[q] = b + 5; cols[q] = b + 5; vals[q] = 1.0; q += 1
-            rows[q] = b + 5; cols[q] = 6 * kp + 5; vals[q] = -1.0; q += 1
-            rows[q] = b + 5; cols[q] = b; vals[q] = 1.0; q += 1
-            rows[q] = b + 5; cols[q] = gs; vals[q] = -(hk + hp) / (2.0 * lz); q += 1
-        # zero mean (row 5 of sphere 0): h_k (psi_k + psi_{k+1}) / 2 terms
-        rows[q] = 5; cols[q] = b + 4; vals[q] = 0.5 * (hk + hp); q += 1
-        rows[q] = 5; cols[q] = gs; vals[q] = -hk * hk * hk / (12.0 * lz); q += 1
-        rows[q] = gs; cols[q] = b; vals[q] = -1.0; q += 1
-    rows[q] = gs; cols[q] = gs; vals[q] = 1.0; q += 1
-    for p in range(pi.shape[0]):
-        if not use_mob[p]:
-            continue
-        i = 6 * pi[p]
-        j = 6 * pj[p]
-        mxx = -mob[p, 0]
-        mxz = -mob[p, 1]
-        mzz = -mob[p, 2]
-        rows[q] = i; cols[q] = j; vals[q] = mxx; q += 1
-        rows[q] = i; cols[q] = j + 1; vals[q] = mxz; q += 1
-        rows[q] = i + 1; cols[q] = j; vals[q] = mxz; q += 1
-        rows[q] = i + 1; cols[q] = j + 1; vals[q] = mzz; q += 1
-        rows[q] = j; cols[q] = i; vals[q] = mxx; q += 1
-        rows[q] = j; cols[q] = i + 1; vals[q] = mxz; q += 1
-        rows[q] = j + 1; cols[q] = i; vals[q] = mxz; q += 1
-        rows[q] = j + 1; cols[q] = i + 1; vals[q] = mzz; q += 1
-    if sd:
-        for p in range(pi.shape[0]):
-            if lub[p, 0] == 0.0 and lub[p, 2] == 0.0 and lub[p, 3] == 0.0 and lub[p, 5] == 0.0:
-                continue
-            a = pi[p]
-            c = pj[p]
-            for side in range(2):
-                k = a if side == 0 else c
-                o = c if side == 0 else a
-                if fixed[k]:
-                    continue
-                bk = 6 * k
-                rows[q] = bk + 2; cols[q] = bk + 2; vals[q] = lub[p, 0]; q += 1
-                rows[q] = bk + 2; cols[q] = bk + 3; vals[q] = lub[p, 1]; q += 1
-                rows[q] = bk + 3; cols[q] = bk + 2; vals[q] = lub[p, 1]; q += 1
-                rows[q] = bk + 3; cols[q] = bk + 3; vals[q] = lub[p, 2]; q += 1
-                if fixed[o]:
-                    continue  # v = 0 there
-                bo = 6 * o
-                rows[q] = bk + 2; cols[q] = bo + 2; vals[q] = lub[p, 3]; q += 1
-                rows[q] = bk + 2; cols[q] = bo + 3; vals[q] = lub[p, 4]; q += 1
-                rows[q] = bk + 3; cols[q] = bo + 2; vals[q] = lub[p, 4]; q += 1
-                rows[q] = bk + 3; cols[q] = bo + 3; vals[q] = lub[p, 5]; q += 1
-    return q
-
-
 def _gmres(matvec, psolve, b, x, rtol, maxiter, restart=30):
     """Right-preconditioned restarted GMRES (Saad & Schultz 1986) from x.
 
@@ -741,28 +645,22 @@ class PipeSolver:
         t2 = time.perf_counter()
         tm["lubrication"] += t2 - t1
         fixed = order >= nm
-        size = 6 * n + 1
-        cap = 24 * n + 1 + 8 * len(pi) + (16 * len(pi) if sd else 0)
-        rows = np.empty(cap, np.int64)
-        cols = np.empty(cap, np.int64)
-        vals = np.empty(cap)
+        size = 4 * n + 1
         cm = 6.0 * math.pi / (lx * ly)
         tab = self.table
-        use_all = np.ones(len(pi), np.bool_)
-        q = _assemble(z, lz, cm, fixed, pi, pj, mob, use_all, tab.self_xx, tab.self_zz, lub,
-                      self.lub_self, sd, rows, cols, vals)
-        a = sp.csc_matrix((vals[:q], (rows[:q], cols[:q])), shape=(size, size))
+        args = (tab.self_xx, tab.self_zz, lub, self.lub_self, sd)
+        ip, ix, dv = _assemble_reduced(z, lz, cm, fixed, pi, pj, mob, np.ones(len(pi), np.bool_),
+                                       *args)
+        a = sp.csr_matrix((dv, ix, ip), shape=(size, size)).tocsc()
         if self.z_precond is None or self.z_precond >= tab.z_cut:
             p = a
         else:
             near = np.abs(z[pi] - z[pj])
             near = np.minimum(near, lz - near) < self.z_precond
-            q2 = _assemble(z, lz, cm, fixed, pi, pj, mob, near, tab.self_xx, tab.self_zz, lub,
-                           self.lub_self, sd, rows, cols, vals)
-            p = sp.csc_matrix((vals[:q2], (rows[:q2], cols[:q2])), shape=(size, size))
+            ip, ix, dv = _assemble_reduced(z, lz, cm, fixed, pi, pj, mob, near, *args)
+            p = sp.csr_matrix((dv, ix, ip), shape=(size, size)).tocsc()
         b = np.zeros(size)
-        mob_rows = 6 * np.flatnonzero(~fixed) + 3
-        b[mob_rows] = -1.0
+        b[4 * np.flatnonzero(~fixed) + 1] = -1.0
         its = 0
         res = math.inf
         err = None
@@ -792,7 +690,248 @@ class PipeSolver:
                                  "may overlap or be singular")
             raise HydroError(f"the pipe-path solve did not converge: relative residual {res:.2e} "
                              f"after {its} iterations (tolerance {self.rtol:g})")
-        vs = xs[:6 * n].reshape(n, 6)[:, 2:4]
+        vs = _velocities(xs, n, pi, pj, mob, tab.self_xx, tab.self_zz, cm, lz, np.empty((n, 2)))
         v = np.empty((n, 2))
         v[order] = vs
         return np.ascontiguousarray(v[:nm])
+
+
+# --------------------------------------------------------------------------
+# the system with the velocities eliminated (4 unknowns per sphere)
+# --------------------------------------------------------------------------
+
+@njit(cache=True, nogil=True)
+def _adjacency(n, pi, pj, keep):
+    """CSR lists of each sphere's partners over the pairs with keep[p]: (ptr, nb, pair)."""
+    deg = np.zeros(n + 1, np.int64)
+    for p in range(pi.shape[0]):
+        if keep[p]:
+            deg[pi[p] + 1] += 1
+            deg[pj[p] + 1] += 1
+    for k in range(n):
+        deg[k + 1] += deg[k]
+    nb = np.empty(deg[n], np.int64)
+    pr = np.empty(deg[n], np.int64)
+    fill = deg[:n].copy()
+    for p in range(pi.shape[0]):
+        if keep[p]:
+            a = pi[p]
+            b = pj[p]
+            nb[fill[a]] = b
+            pr[fill[a]] = p
+            fill[a] += 1
+            nb[fill[b]] = a
+            pr[fill[b]] = p
+            fill[b] += 1
+    return deg, nb, pr
+
+
+@njit(cache=True, nogil=True)
+def _w_row(j, comp, mptr, mnb, mpr, mob, sxx, szz, cm, lz, n, scale, acc, mark, used, nu):
+    """Add scale * (row comp of v_j = W x) into the accumulator; returns the new count."""
+    # self block
+    c = 4 * j + comp
+    w = sxx if comp == 0 else szz
+    if mark[c] == 0:
+        mark[c] = 1
+        used[nu] = c
+        nu += 1
+    acc[c] += scale * w
+    for e in range(mptr[j], mptr[j + 1]):
+        ll = mnb[e]
+        p = mpr[e]
+        cx = 4 * ll
+        if comp == 0:
+            wx = mob[p, 0]
+            wz = mob[p, 1]
+        else:
+            wx = mob[p, 1]
+            wz = mob[p, 2]
+        if mark[cx] == 0:
+            mark[cx] = 1
+            used[nu] = cx
+            nu += 1
+        acc[cx] += scale * wx
+        if mark[cx + 1] == 0:
+            mark[cx + 1] = 1
+            used[nu] = cx + 1
+            nu += 1
+        acc[cx + 1] += scale * wz
+    if comp == 0:
+        c = 4 * j + 2
+        if mark[c] == 0:
+            mark[c] = 1
+            used[nu] = c
+            nu += 1
+        acc[c] += scale * cm
+        c = 4 * n
+        if mark[c] == 0:
+            mark[c] = 1
+            used[nu] = c
+            nu += 1
+        acc[c] += scale * cm / (3.0 * lz)
+    return nu
+
+
+@njit(cache=True, nogil=True)
+def _assemble_reduced(z, lz, cm, fixed, pi, pj, mob, use_mob, sxx, szz, lub, lub_self, sd):
+    """CSR (indptr, indices, data) of the augmented system with v eliminated.
+
+    Unknowns per z-sorted sphere k: [G_x, G_z, psi, s] at 4 k, then S at
+    4 n. The far-field rows v = W x (v_j = sum_l M_jl G_l + C (psi_j + S /
+    (3 Lz)) e_x, M_jl the local blocks ``mob`` and the self blocks) turn the
+    force balance of a mobile sphere, G_k + sum_j L_kj v_j = F_k, into the
+    row e_k + sum_j L_kj W_j (a sparse product, formed row by row with a
+    dense accumulator: Gustavson, ACM TOMS 4, 250, 1978), and a fixed
+    sphere's v_k = 0 into W_k x = 0. The mean mode psi_k = sum_j G_x,j
+    G(z_k - z_j) enters through its defining 1D problem, with h_k = z_{k+1}
+    - z_k (cyclic), s_k the mean slope on (z_k, z_{k+1}) and kappa = S / Lz
+    its curvature: psi_{k+1} - psi_k - h_k s_k = 0 and s_k - s_{k-1} + G_x,k
+    - kappa (h_k + h_{k-1}) / 2 = 0 (the jump of G' at a sphere), the second
+    for k = 0 replaced by the zero mean sum_k [h_k (psi_k + psi_{k+1}) / 2 -
+    kappa h_k^3 / 12] = 0; and S - sum G_x = 0. No row divides by a gap h,
+    so coincident z are harmless. ``use_mob`` (npair,) bool selects the
+    far-field pairs that enter W.
+    """
+    n = z.shape[0]
+    size = 4 * n + 1
+    mptr, mnb, mpr = _adjacency(n, pi, pj, use_mob)
+    haslub = np.zeros(pi.shape[0], np.bool_)
+    if sd:
+        for p in range(pi.shape[0]):
+            haslub[p] = not (lub[p, 0] == 0.0 and lub[p, 2] == 0.0 and lub[p, 3] == 0.0
+                             and lub[p, 5] == 0.0)
+    lptr, lnb, lpr = _adjacency(n, pi, pj, haslub)
+    # capacity: per force row, (1 + lub partners) W rows of (2 (deg + 1) + 2)
+    cap = 8 * n + 16
+    for k in range(n):
+        for jj in range(-1, lptr[k + 1] - lptr[k]):
+            j = k if jj < 0 else lnb[lptr[k] + jj]
+            cap += 2 * (2 * (2 * (mptr[j + 1] - mptr[j] + 1) + 2))
+    indptr = np.zeros(size + 1, np.int64)
+    indices = np.empty(cap, np.int64)
+    data = np.empty(cap)
+    acc = np.zeros(size)
+    mark = np.zeros(size, np.int8)
+    used = np.empty(size, np.int64)
+    q = 0
+    gs = 4 * n
+    for r in range(size):
+        nu = 0
+        k = r // 4
+        a = r % 4
+        if r == gs:
+            for m in range(n):
+                c = 4 * m
+                mark[c] = 1
+                used[nu] = c
+                nu += 1
+                acc[c] = -1.0
+            mark[gs] = 1
+            used[nu] = gs
+            nu += 1
+            acc[gs] = 1.0
+        elif a < 2:
+            if fixed[k]:
+                nu = _w_row(k, a, mptr, mnb, mpr, mob, sxx, szz, cm, lz, n, 1.0, acc, mark,
+                            used, nu)
+            else:
+                c = 4 * k + a
+                mark[c] = 1
+                used[nu] = c
+                nu += 1
+                acc[c] += 1.0
+                if sd:
+                    # diagonal lubrication block: self images plus every (11) part
+                    bxx = lub_self[0]
+                    bxz = lub_self[1]
+                    bzz = lub_self[2]
+                    for e in range(lptr[k], lptr[k + 1]):
+                        p = lpr[e]
+                        bxx += lub[p, 0]
+                        bxz += lub[p, 1]
+                        bzz += lub[p, 2]
+                    w0 = bxx if a == 0 else bxz
+                    w1 = bxz if a == 0 else bzz
+                    nu = _w_row(k, 0, mptr, mnb, mpr, mob, sxx, szz, cm, lz, n, w0, acc, mark,
+                                used, nu)
+                    nu = _w_row(k, 1, mptr, mnb, mpr, mob, sxx, szz, cm, lz, n, w1, acc, mark,
+                                used, nu)
+                    for e in range(lptr[k], lptr[k + 1]):
+                        j = lnb[e]
+                        if fixed[j]:
+                            continue  # v_j = 0
+                        p = lpr[e]
+                        w0 = lub[p, 3] if a == 0 else lub[p, 4]
+                        w1 = lub[p, 4] if a == 0 else lub[p, 5]
+                        nu = _w_row(j, 0, mptr, mnb, mpr, mob, sxx, szz, cm, lz, n, w0, acc,
+                                    mark, used, nu)
+                        nu = _w_row(j, 1, mptr, mnb, mpr, mob, sxx, szz, cm, lz, n, w1, acc,
+                                    mark, used, nu)
+        else:
+            kn = k + 1 if k + 1 < n else 0
+            kp = k - 1 if k > 0 else n - 1
+            if a == 2:
+                # psi_{k+1} - psi_k - h_k s_k = 0
+                hk = z[kn] - z[k] if k + 1 < n else z[0] + lz - z[k]
+                for c, w in ((4 * kn + 2, 1.0), (4 * k + 2, -1.0), (4 * k + 3, -hk)):
+                    if mark[c] == 0:
+                        mark[c] = 1
+                        used[nu] = c
+                        nu += 1
+                    acc[c] += w
+            elif k > 0:
+                # s_k - s_{k-1} + G_x,k - kappa (h_k + h_{k-1}) / 2 = 0
+                hk = z[kn] - z[k] if k + 1 < n else z[0] + lz - z[k]
+                hp = z[k] - z[kp]
+                for c, w in ((4 * k + 3, 1.0), (4 * kp + 3, -1.0), (4 * k, 1.0),
+                             (gs, -(hk + hp) / (2.0 * lz))):
+                    if mark[c] == 0:
+                        mark[c] = 1
+                        used[nu] = c
+                        nu += 1
+                    acc[c] += w
+            else:
+                # zero mean: sum_m [h_m (psi_m + psi_{m+1}) / 2 - kappa h_m^3 / 12] = 0
+                for m in range(n):
+                    mn = m + 1 if m + 1 < n else 0
+                    mp = m - 1 if m > 0 else n - 1
+                    hm = z[mn] - z[m] if m + 1 < n else z[0] + lz - z[m]
+                    hq = z[m] - z[mp] if m > 0 else z[m] + lz - z[n - 1]
+                    c = 4 * m + 2
+                    if mark[c] == 0:
+                        mark[c] = 1
+                        used[nu] = c
+                        nu += 1
+                    acc[c] += 0.5 * (hm + hq)
+                    if mark[gs] == 0:
+                        mark[gs] = 1
+                        used[nu] = gs
+                        nu += 1
+                    acc[gs] += -hm * hm * hm / (12.0 * lz)
+        for u in range(nu):
+            c = used[u]
+            indices[q] = c
+            data[q] = acc[c]
+            q += 1
+            acc[c] = 0.0
+            mark[c] = 0
+        indptr[r + 1] = q
+    return indptr, indices[:q], data[:q]
+
+
+@njit(cache=True, nogil=True)
+def _velocities(x4, n, pi, pj, mob, sxx, szz, cm, lz, out):
+    """v = W x (N, 2): the far-field velocities of the solved forces and mean mode."""
+    s = x4[4 * n]
+    for k in range(n):
+        out[k, 0] = sxx * x4[4 * k] + cm * (x4[4 * k + 2] + s / (3.0 * lz))
+        out[k, 1] = szz * x4[4 * k + 1]
+    for p in range(pi.shape[0]):
+        i = pi[p]
+        j = pj[p]
+        out[i, 0] += mob[p, 0] * x4[4 * j] + mob[p, 1] * x4[4 * j + 1]
+        out[i, 1] += mob[p, 1] * x4[4 * j] + mob[p, 2] * x4[4 * j + 1]
+        out[j, 0] += mob[p, 0] * x4[4 * i] + mob[p, 1] * x4[4 * i + 1]
+        out[j, 1] += mob[p, 1] * x4[4 * i] + mob[p, 2] * x4[4 * i + 1]
+    return out
