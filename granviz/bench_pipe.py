@@ -175,6 +175,12 @@ def plot(res, path):
                        (res["dense"]["sd"], "dense sd", ":^")):
         if d:
             ax2.plot([x["n"] for x in d], [x["total_us"] / x["n"] for x in d], st, label=lab)
+    if sd:
+        ax2.plot([x["n"] for x in sd], [(x["total_us"] - x["collisions_us"]) / x["n"] for x in sd],
+                 "-", color="tab:blue", alpha=0.5, label="pipe sd without collisions")
+    if rp:
+        ax2.plot([x["n"] for x in rp], [x["mobility_us"] / x["n"] for x in rp], "--",
+                 color="tab:orange", alpha=0.5, label="pipe rpy: far field alone")
     for x in sd:
         ax2.annotate(f"{x['iterations']} it.", (x["n"], x["total_us"] / x["n"]), fontsize=7,
                      xytext=(3, 4), textcoords="offset points")
