@@ -51,7 +51,7 @@ MIN_GAP_FLOOR = 1e-12
 #: smallest number of spheres (mobile + fixed) from which ``method="auto"``
 #: takes the pipe path, per level (None: never). Measured by
 #: ``granviz bench pipe`` in 6 x 2 x (N / 0.375): see the README, "Long pipes".
-PIPE_AUTO_MIN_N = {"rpy": 100, "sd": 100}
+PIPE_AUTO_MIN_N = {"rpy": 100, "sd": 200}
 
 METHODS = ("auto", "dense", "pipe", "table", "direct")
 
