@@ -105,7 +105,7 @@ def run(lengths=LENGTHS, repeats=3, dense_max_n=1920, log=print):
            "cpu_count": os.cpu_count()}
     with _one_thread():
         for lz in lengths:
-            n = int(round(DENSITY * lz))
+            n = round(DENSITY * lz)
             log(f"Lz = {lz:g}, N = {n}: configuration ...")
             pos = _state(n, lz)
             for hydro in ("sd", "rpy"):

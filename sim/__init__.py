@@ -9,7 +9,8 @@ Modules, one idea each: ``params`` (validated parameters), ``cell``
 1986), ``mobility`` (fast-path table of the pair mobility), ``lubrication``
 (Jeffrey & Onishi 1984 functions), ``resistance`` (Stokesian-dynamics
 lubrication assembly, Brady & Bossis 1988), ``linalg`` (Cholesky solves),
-``hydro`` (terminal velocities), ``integrate`` (exact relaxation update),
+``hydro`` (terminal velocities), ``pipe`` (the O(N) path of long narrow
+pipes), ``integrate`` (exact relaxation update),
 ``collisions`` (event-driven elastic contacts), ``placement`` (initial
 state), ``simulation`` (the loop).
 """
@@ -21,7 +22,7 @@ from .params import HYDRO_LEVELS, PRESETS, SimParams
 __all__ = ["HYDRO_LEVELS", "PRESETS", "SimParams", "Simulation", "hydro"]
 
 _SUBMODULES = {"hydro", "ewald", "mobility", "lubrication", "resistance", "linalg",
-               "integrate", "collisions", "placement", "cell", "simulation"}
+               "integrate", "collisions", "placement", "cell", "simulation", "pipe"}
 
 
 def __getattr__(name):

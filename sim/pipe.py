@@ -476,7 +476,7 @@ def _gmres(matvec, psolve, b, x, rtol, maxiter, restart=30):
             g[k + 1] = -sn[k] * g[k]
             g[k] = cs[k] * g[k]
             k_used = k + 1
-            if abs(g[k + 1]) / nb <= 0.1 * rtol or h[k + 1, k] == 0.0 and den == 0.0:
+            if abs(g[k + 1]) / nb <= 0.1 * rtol or h[k + 1, k] == 0.0:
                 break
         y = np.linalg.solve(np.triu(h[:k_used, :k_used]), g[:k_used]) if k_used else []
         for i in range(k_used):

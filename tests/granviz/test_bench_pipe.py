@@ -3,7 +3,6 @@
 import io
 
 import numpy as np
-import pytest
 
 from granviz import bench_pipe
 
