@@ -139,12 +139,6 @@ def _mean_poly(dz, lx, ly, lz):
                                         + 1.0 / (3.0 * lz))
 
 
-def _q(dz):
-    """q(z) = (|z| - h(z)) / 2, the mean mode's local smoothing (module doc)."""
-    z = np.abs(dz)
-    return np.where(z < 2.0, (z - 2.0 / 3.0 - z * z / 2.0 + z ** 3 / 12.0) / 2.0, 0.0)
-
-
 def check_pipe_geometry(box, z_cut=None):
     """Raise a one-line ValueError when the pipe path cannot serve this cell."""
     lx, ly, lz = (float(b) for b in box)
