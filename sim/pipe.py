@@ -657,6 +657,7 @@ class PipeSolver:
         b[4 * np.flatnonzero(~fixed) + 1] = -1.0
         its = 0
         res = math.inf
+        best = None
         err = None
         # the fast factorisation pivots only on tiny diagonals; should it
         # fail or leave GMRES short, the partially pivoted one is tried
@@ -670,11 +671,14 @@ class PipeSolver:
                 xs = lu.solve(b)
                 if not np.all(np.isfinite(xs)):
                     xs = np.zeros(size)
-                xs, res, k = _gmres(a.dot, lu.solve, b, xs, self.rtol, self.maxiter - its)
+                xs, r, k = _gmres(a.dot, lu.solve, b, xs, self.rtol, self.maxiter - its)
             its += k + 1
-            self.last["lu"] = kind
+            if r < res:  # a fallback without iterations left must not undo progress
+                best, res = xs, r
+                self.last["lu"] = kind
             if res <= self.rtol:
                 break
+        xs = best
         self.last["iterations"] = its
         self.last["residual"] = res
         tm["solve"] += time.perf_counter() - t2

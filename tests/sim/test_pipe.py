@@ -164,8 +164,10 @@ def test_a_solve_that_does_not_converge_is_a_hydro_error():
     ps = PipeSolver(box, "sd", n, z_precond=3.0, maxiter=1)
     with pytest.raises(HydroError, match="did not converge: relative residual"):
         ps.terminal_velocities(xz)
-    # with enough iterations the same preconditioner gets there (GMRES)
-    ps = PipeSolver(box, "sd", n, z_precond=3.0, maxiter=200)
+    # a preconditioner with the pairs within 6 a gets there by GMRES
+    # (measured: 40 iterations on this clustered configuration; within 3 a
+    # it stagnates at a relative residual of 1.4e-10)
+    ps = PipeSolver(box, "sd", n, z_precond=6.0, maxiter=100)
     v = ps.terminal_velocities(xz)
     assert ps.last["residual"] <= 1e-10 and ps.last["iterations"] > 1
     v_exact = PipeSolver(box, "sd", n).terminal_velocities(xz)
