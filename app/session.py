@@ -27,7 +27,7 @@ import numpy as np
 from .analysis import AnalysisWorker
 from .buffer import SnapshotBuffer
 from .rendering import RenderWorker
-from .worker import KYMO_RULE, N_BINS, N_SLABS, SLAB_RULE, SimWorker
+from .worker import GRID, SimWorker
 
 __all__ = ["SimSlots", "DashboardSession", "write_run_file", "default_max_sims"]
 
@@ -92,7 +92,9 @@ class SimSlots:
                          "steps_per_s": snap.steps_per_s, "st": snap.st,
                          "n": None if snap.params is None else snap.params.n,
                          "hydro": None if snap.params is None else snap.params.hydro,
-                         "frames_rendered": s.render.n_rendered})
+                         "frames_rendered": s.render.n_rendered,
+                         "n_samples": snap.n_samples,
+                         "history_mb": s.buffer.nbytes() / 2 ** 20})
         out["runs"] = runs
         return out
 
@@ -222,11 +224,9 @@ def write_run_file(path, data, force=False):
     from granviz.runs.runfile import RunWriter
 
     s, f = data.samples, data.frames
-    w = RunWriter.create(path, data.params, sample_every=data.sample_every,
+    w = RunWriter.create(path, data.params, grid=GRID, sample_every=data.sample_every,
                          dt_sample=data.dt_sample, position_every=data.position_every,
-                         n_slabs=N_SLABS, n_bins=N_BINS, slab_rule=SLAB_RULE,
-                         kymograph_rule=KYMO_RULE, wall_positions=data.wall_positions,
-                         t_end=data.time, force=force)
+                         wall_positions=data.wall_positions, t_end=data.time, force=force)
     try:
         for k in range(len(s["index"])):
             w.add_sample(s["step"][k], s["time"][k], s["slab"][k], s["kymo"][k],

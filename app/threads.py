@@ -6,10 +6,8 @@ machine whose cores are shared with the browser, the three contend with
 the browser's own threads whenever the page updates. Raising the nice
 value of the presentation threads makes the kernel's scheduler give the
 simulation thread (and the browser) the CPU first; the pictures still get
-every idle cycle, which is most of them (measured with
-``python -m granviz.cli.dashboard_bench --hydro sd`` on 2 cores: the simulation's speed in
-the dashboard rose from 0.81-0.82 to 0.87-0.89 of a bare step loop, the
-update rate stayed at 4.7-5.1 Hz).
+every idle cycle, which is most of them (the effect is measured by
+``python -m granviz.cli.dashboard_bench``; figures in the README).
 
 Only on Linux, where a thread has its own nice value (``setpriority`` on
 the thread id); elsewhere nothing changes.

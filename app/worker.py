@@ -14,7 +14,8 @@ Loop order, per chunk of samples (the same grid as
     samples i+1 .. i+k: z (k, N), V-bar = -<v_z>, collision counts;
     positions and velocities of those with index % position_every == 0
     i += k                                    # sample i is at step i * sample_every
-    k = about CHUNK_SECONDS of stepping (1 .. MAX_CHUNK samples)
+    k = about GRID.chunk_seconds of stepping (1 .. GRID.max_chunk samples; under a
+        speed limit at most one publish interval of simulated time)
     every publish_interval seconds of wall time (or after a command):
         hand the raw samples and a new Snapshot to the recorder thread,
         which computes slab densities and kymograph rows (vectorised),
@@ -23,12 +24,9 @@ Loop order, per chunk of samples (the same grid as
 The chunk is one call that holds the GIL only on the way in and out
 (:mod:`sim.stepper`), no Python runs per sample, and the bookkeeping runs
 on the recorder thread (at the presentation threads' lower priority): the
-simulation thread spends its time stepping. Measured with
-``python -m granviz.cli.dashboard_bench --seconds 6 --rounds 8`` (N = 30, 2 cores shared
-with the browser, the same steps replayed stand-alone): the simulation in
-the dashboard runs at a median 0.88 of a bare step loop's speed with
-``--hydro sd`` and 0.85 with ``--hydro auto`` (before this design: 0.59-0.75
-and 0.67).
+simulation thread spends its time stepping. How close the dashboard's
+simulation comes to a bare step loop is measured by ``python -m granviz.cli.dashboard_bench``
+(figures in the README).
 
 Sample 0 is the initial configuration, as in run files.
 
@@ -48,25 +46,21 @@ import time as _time
 
 import numpy as np
 
+from granviz.runs.sampling import SamplingGrid, frame_rows_of, sample_rows
+
 from .buffer import Snapshot
 from .threads import lower_this_thread
 
-__all__ = ["SimWorker", "SaveData", "DT_SAMPLE", "POSITION_EVERY", "N_SLABS", "N_BINS"]
+__all__ = ["SimWorker", "SaveData", "GRID"]
 
-#: Sampling interval of the observables, a/U0 (the paper's, DESIGN.md).
-DT_SAMPLE = 0.3
-#: Interval of stored particle frames, a/U0 (as ``granviz run``).
-POSITION_EVERY = 1.5
-#: Slabs of height 4 in the 80-a cell (the paper's 20 sub cells) and
-#: kymograph bins of 1 a.
-N_SLABS = 20
-N_BINS = 80
-#: Wall seconds of one compiled stepping call (commands wait at most this
-#: long), and the most samples in one call.
-CHUNK_SECONDS = 0.01
-MAX_CHUNK = 512
-SLAB_RULE = "count"
-KYMO_RULE = "volume"
+#: The dashboard's sampling grid: the paper's (as ``granviz run``), in compiled
+#: stepping calls of about 10 ms (a command waits at most this long) and at
+#: most 512 samples.
+GRID = SamplingGrid(chunk_seconds=0.01, max_chunk=512)
+#: Most publications queued for the recorder before the simulation thread
+#: waits for it (2 s of publications at the default interval): a recorder
+#: that cannot keep up must not pile up raw samples without bound.
+MAX_BACKLOG = 40
 
 
 class SaveData:
@@ -120,6 +114,10 @@ class _Recorder:
     def flush(self):
         """Wait until every job submitted so far has run."""
         self._q.join()
+
+    def backlog(self):
+        """Jobs waiting to run (approximate)."""
+        return self._q.qsize()
 
     def close(self, timeout=10.0):
         """Run what is queued, then end the thread and join it."""
@@ -188,6 +186,7 @@ class SimWorker:
         self._thread = threading.Thread(target=self._main, name=name, daemon=True)
         self._recorder = _Recorder(recorder_name)
         self._lz = float(params.box[2])
+        self._plan = None
         self._generation = 0
         self._sim = None
         self._status = "starting"
@@ -282,20 +281,19 @@ class SimWorker:
                 self._on_exit()
 
     def _start_run(self, params):
-        from granviz.runs.runner import sampling_plan
         from sim import Simulation
 
         self._generation += 1
         self._params = params
         self._sim = None
         self._pending = []
-        self._pending_frames = []
         self._rate = collections.deque()
         self._status, self._message = "starting", ""
-        self._recorder.submit(self.buffer.reset, self._generation, params.n, N_SLABS, N_BINS)
+        self._recorder.submit(self.buffer.reset, self._generation, params.n, GRID.n_slabs,
+                              GRID.n_bins)
         self._publish(force_snapshot=True)
         try:
-            plan = sampling_plan(params.dt, DT_SAMPLE, POSITION_EVERY)
+            plan = GRID.plan(params.dt)
             sim = Simulation(params)
         except Exception as exc:  # bad parameters, a placement that cannot be done
             self._status, self._message = "error", f"cannot start: {exc}"
@@ -324,46 +322,35 @@ class SimWorker:
         k = len(res["step"])
         if k == 0:
             return
-        idx = np.arange(first, first + k)
-        vz = res["velocities"][:, :, 2]
-        self._pending.append((idx, res["step"], idx * self._plan.dt_sample,
-                              res["positions"][:, :, 2], -vz.sum(axis=1) / vz.shape[1],
-                              res["n_collisions"]))
-        pe = self._plan.position_every
-        for j in np.flatnonzero(idx % pe == 0):
-            self._pending_frames.append((int(idx[j]), int(res["step"][j]), float(idx[j])
-                                         * self._plan.dt_sample, res["positions"][j],
-                                         res["velocities"][j]))
+        pos, vel = res["positions"], res["velocities"]
+        fr = frame_rows_of(first, k, self._plan)
+        # copies, not views: a view keeps the chunk's whole (k, N, 3) position
+        # and velocity arrays alive for as long as the job waits for the recorder
+        self._pending.append((first, res["step"], pos[:, :, 2].copy(), vel[:, :, 2].copy(),
+                              res["n_collisions"], pos[fr], vel[fr]))
 
     @staticmethod
-    def _rows(pending, pending_frames, lz):
-        """History rows of raw samples and frames (runs on the recorder)."""
-        from granviz.analysis.density import kymograph, slab_density
+    def _rows(pending, plan, lz):
+        """History rows of consecutive queued samples (runs on the recorder):
+        :func:`granviz.runs.sampling.sample_rows`, as a run file gets them."""
+        if not pending:
+            return None, None
+        first = pending[0][0]
+        step, z, vz, nc, pos, vel = (np.concatenate(c) for c in list(zip(*pending))[1:])
+        rows = sample_rows(z, vz, step, nc, first, GRID, plan, lz, pos, vel)
+        frames = rows.frame_columns() if len(rows.frame_rows) else None
+        return rows.sample_columns(), frames
 
-        samples = frames = None
-        if pending:
-            idx, step, t, z, vb, nc = (np.concatenate(c) for c in zip(*pending))
-            samples = {"index": idx, "step": step, "time": t,
-                       "slab": slab_density(z, lz, N_SLABS, SLAB_RULE),
-                       "kymo": kymograph(z, lz, N_BINS, KYMO_RULE),
-                       "v_bar": vb, "n_collisions": nc}
-        if pending_frames:
-            idx, step, t, p, v = zip(*pending_frames)
-            frames = {"index": np.array(idx), "step": np.array(step), "time": np.array(t),
-                      "positions": np.stack(p), "velocities": np.stack(v)}
-        return samples, frames
-
-    def _record(self, pending, pending_frames, lz, snap):
-        samples, frames = self._rows(pending, pending_frames, lz)
+    def _record(self, pending, plan, lz, snap):
+        samples, frames = self._rows(pending, plan, lz)
         self.buffer.publish(snap, samples, frames)
 
     def _publish(self, force_snapshot=False):
         """Hand the samples so far and a new snapshot to the recorder."""
-        pending, pending_frames = ((self._pending, self._pending_frames)
-                                   if self._sim is not None else ([], []))
-        if not pending and not pending_frames and not force_snapshot:
+        pending = self._pending if self._sim is not None else []
+        if not pending and not force_snapshot:
             return
-        self._pending, self._pending_frames = [], []
+        self._pending = []
         sim = self._sim
         now = _time.perf_counter()
         sps, tps = self._step_rate(now)
@@ -372,7 +359,7 @@ class SimWorker:
             snap = Snapshot(generation=self._generation, status=self._status,
                             message=self._message, params=p, st=p.st,
                             box=np.array(p.box, dtype=float), wall_clock=now,
-                            dt_sample=DT_SAMPLE)
+                            dt_sample=GRID.dt_sample)
         else:
             snap = Snapshot(
                 generation=self._generation, status=self._status, message=self._message,
@@ -382,8 +369,13 @@ class SimWorker:
                 wall_positions=sim.wall_positions, box=sim.box, steps_per_s=sps,
                 time_per_s=tps, n_samples=self._i + 1, segment_start=self._segment_start,
                 dt_sample=self._plan.dt_sample, wall_clock=now)
-        self._recorder.submit(self._record, pending, pending_frames,
-                              self._lz, snap)
+        self._recorder.submit(self._record, pending, self._plan, self._lz, snap)
+        # the recorder (at a lower priority) fell behind: wait until it has
+        # caught up halfway rather than queue raw samples without bound; a
+        # stop ends the wait at once
+        if self._recorder.backlog() > MAX_BACKLOG:
+            while self._recorder.backlog() > MAX_BACKLOG // 2 and not self._stop.is_set():
+                self._stop.wait(0.005)
         self._last_publish = now
 
     def _step_rate(self, now):
@@ -486,7 +478,7 @@ class SimWorker:
             if self._sim is None or self._paused:
                 continue
             # a chunk of samples in one compiled call (no Python per sample),
-            # about CHUNK_SECONDS long
+            # about GRID.chunk_seconds long
             k = self._chunk
             t0 = _time.perf_counter()
             try:
@@ -504,7 +496,13 @@ class SimWorker:
             self._add_samples(res, first=self._i + 1)
             self._i += k
             per = (now - t0) / k
-            self._chunk = int(min(MAX_CHUNK, max(1, CHUNK_SECONDS / max(per, 1e-9))))
+            self._chunk = int(min(GRID.max_chunk, max(1, GRID.chunk_seconds / max(per, 1e-9))))
+            if self._speed_limit is not None:
+                # under a limit, no chunk runs ahead by more than a publish
+                # interval of simulated time (a fast run took 150 a/U0 per
+                # chunk and then stood still for seconds)
+                most = self._speed_limit * self._publish_interval / self._plan.dt_sample
+                self._chunk = int(max(1, min(self._chunk, most)))
             if now - self._last_publish >= self._publish_interval:
                 self._publish(force_snapshot=True)
                 if self._recorder.error is not None:

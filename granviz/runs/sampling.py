@@ -40,7 +40,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 __all__ = ["DT_SAMPLE", "SamplingGrid", "SamplingPlan", "SampleRows", "sampling_plan",
-           "sample_rows", "n_samples_for"]
+           "sample_rows", "frame_rows_of", "n_samples_for"]
 
 #: Sampling interval of the observables, a/U0 (the paper's; see the module docstring).
 DT_SAMPLE = 0.3
@@ -241,6 +241,23 @@ class SampleRows:
     def __len__(self):
         return len(self.index)
 
+    def sample_columns(self):
+        """The sample rows as a dict of columns (index, step, time, slab, kymo, v_bar,
+        n_collisions)."""
+        return {"index": self.index, "step": self.step, "time": self.time, "slab": self.slab,
+                "kymo": self.kymo, "v_bar": self.v_bar, "n_collisions": self.n_collisions}
+
+    def frame_columns(self):
+        """The frames as a dict of columns (index, step, time, positions, velocities)."""
+        j = self.frame_rows
+        return {"index": self.index[j], "step": self.step[j], "time": self.time[j],
+                "positions": self.positions, "velocities": self.velocities}
+
+
+def frame_rows_of(first, k, plan):
+    """Positions in ``0..k-1`` of the samples ``first, ..., first + k - 1`` that are frames."""
+    return np.flatnonzero(np.arange(first, first + k) % plan.position_every == 0)
+
 
 def sample_rows(z, vz, step, n_collisions, first, grid, plan, lz, positions=None,
                 velocities=None):
@@ -259,8 +276,9 @@ def sample_rows(z, vz, step, n_collisions, first, grid, plan, lz, positions=None
         ``grid.plan(dt)`` (passed in: a loop makes it once).
     lz : float
         Cell length along z, a.
-    positions, velocities : (k, N, 3) float arrays, optional
-        Full states; the ones on the frame grid are kept in the rows.
+    positions, velocities : (k, N, 3) or (f, N, 3) float arrays, optional
+        States of every sample, or of the ``f`` frame samples only
+        (:func:`frame_rows_of`: a caller that queues samples keeps just those).
 
     Returns
     -------
@@ -279,10 +297,11 @@ def sample_rows(z, vz, step, n_collisions, first, grid, plan, lz, positions=None
     vz = np.asarray(vz, dtype=float)
     k = z.shape[0]
     index = np.arange(first, first + k)
-    frame_rows = np.flatnonzero(index % plan.position_every == 0)
+    frame_rows = frame_rows_of(first, k, plan)
     if positions is not None:
-        pos = np.asarray(positions)[frame_rows]
-        vel = np.asarray(velocities)[frame_rows]
+        pos, vel = np.asarray(positions), np.asarray(velocities)
+        if len(pos) != len(frame_rows):
+            pos, vel = pos[frame_rows], vel[frame_rows]
     else:
         pos = vel = np.zeros((0, z.shape[1] if z.ndim == 2 else 0, 3))
     return SampleRows(
