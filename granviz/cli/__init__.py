@@ -25,6 +25,7 @@ COMMANDS = {
     "screenshot": "write a PNG of the three panels (kymograph, particles, spectrum)",
     "bench": "benchmarks: speed of the core, speed against accuracy",
     "sweep": "run a St' x N grid on Dask distributed",
+    "study": "studies on Dask: pipe-length (does the spectrum's knee move as 1/Lz?)",
 }
 
 

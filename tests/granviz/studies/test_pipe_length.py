@@ -1,0 +1,164 @@
+"""The pipe-length study: its plan, the band count, the summary and verdict, and the
+whole ``granviz study pipe-length`` command on tiny pipes (a real Dask LocalCluster of
+2 workers, real HDF5 files, a rerun that skips, a partial file that is resumed).
+
+Tiny pipes: Lz = 40 and 48 (N = 15, 18), rpy at dt = 0.3, records of 60 a/U0
+(200 samples) after a 6 a/U0 transient.
+"""
+
+import hashlib
+import json
+import math
+import os
+import signal
+
+import numpy as np
+import pytest
+
+from granviz import cli
+from granviz.runs.runfile import RunFile
+from granviz.studies.pipe_length import (DENSITY, count_bands, pipe_grid, pipe_length_specs,
+                                         position_every_for, record_time, summarize_pipe_length)
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+TINY = ["--lengths", "40", "48", "--st", "10", "--seeds", "2", "--t-record", "60",
+        "--t-skip", "6", "--hydro", "rpy", "--dt", "0.3", "--workers", "2", "--no-progress"]
+
+
+def _digest(path):
+    return hashlib.sha256(open(path, "rb").read()).hexdigest()
+
+
+def test_plan_slabs_bins_stride_and_record(tmp_path):
+    specs = pipe_length_specs(tmp_path, lengths=[80, 640], st_values=[10, 100], seeds=3,
+                              overrides={"hydro": "rpy"})
+    assert len(specs) == 12
+    by = {(s.st, s.lz, s.seed): s for s in specs}
+    s = by[(10.0, 640.0, 2)]
+    assert s.params.n == 240 and tuple(s.params.box) == (6.0, 2.0, 640.0)
+    assert s.grid.n_slabs == 160 and s.grid.n_bins == 640  # 4 a slabs, 1 a bins
+    assert s.grid.position_every == 15.0 * 8 == position_every_for(640)
+    assert by[(10.0, 80.0, 0)].grid.position_every == 15.0
+    # f0 <= f_c / 4 with the planned V_c (0.089 at St' = 10): T_rec >= 4 Lz / V_c
+    rec = s.t_end - s.t_skip
+    assert rec >= 4 * 640 / 0.089 and rec < 4 * 640 / 0.089 + 0.61
+    assert record_time(640, 100.0) == pytest.approx(4 * 640 / 0.211, abs=0.61)
+    assert round(rec / 0.3) % 2 == 0
+    assert s.path.endswith("st10_lz640_seed2.h5")
+    assert s.params.n == DENSITY * 640
+
+
+def test_plan_bad_input(tmp_path):
+    with pytest.raises(ValueError, match="N = 0.375 Lz"):
+        pipe_length_specs(tmp_path, lengths=[84], st_values=[10])
+    with pytest.raises(ValueError, match="repeat"):
+        pipe_length_specs(tmp_path, lengths=[80, 80], st_values=[10])
+    with pytest.raises(ValueError, match="seeds"):
+        pipe_length_specs(tmp_path, lengths=[80], st_values=[10], seeds=0)
+    with pytest.raises(ValueError, match="slab height"):
+        pipe_grid(82)
+
+
+def test_count_bands_on_a_known_kymograph():
+    lz = 160
+    row = np.full(lz, 0.1)
+    for start in (10, 60, 100):  # three bands of 8 a ...
+        row[start:start + 8] = 1.0
+    row[-3:] = 1.0  # ... and one that wraps round the period (3 + 5 bins)
+    row[:5] = 1.0
+    row[130] = 1.0  # one dense bin: below 1.5x the mean once smoothed over 4 a, no band
+    k = np.tile(row, (4, 1))
+    assert count_bands(k) == 4.0
+    assert count_bands(np.full((3, lz), 0.3)) == 0.0  # uniform: nothing dense
+    with pytest.raises(ValueError, match="n_bins"):
+        count_bands(np.ones(5))
+
+
+def _run(st, lz, seed, log_knee):
+    return {"st": st, "lz": lz, "seed": seed, "log10_knee": log_knee, "V_bar": 0.3,
+            "V_c": 0.1, "t_record": 4 * lz / 0.1, "spectrum_f": [1.0, 2.0],
+            "spectrum_S": [1.0, 0.5]}
+
+
+def test_summary_verdicts_on_synthetic_knees():
+    lengths = [80.0, 160.0, 320.0, 640.0, 1280.0]
+    offs = [-0.03, 0.0, 0.03]  # seed scatter: standard error 0.017 dex
+    runs = []
+    for lz in lengths:
+        for seed, o in enumerate(offs):
+            runs.append(_run(10.0, lz, seed, math.log10(0.05 / lz) + o))  # moves as 1/Lz
+            runs.append(_run(100.0, lz, seed, math.log10(0.05 / min(lz, 320.0)) + o))  # settles
+    s = summarize_pipe_length(runs)
+    assert s["verdicts"]["10"]["verdict"] == "periodicity"
+    assert s["verdicts"]["100"]["verdict"] == "intrinsic"
+    assert s["verdicts"]["100"]["settled_log10_f_k"] == pytest.approx(math.log10(0.05 / 320))
+    c = [c for c in s["cells"] if c["st"] == 10.0 and c["lz"] == 640.0][0]
+    assert c["n_seeds"] == 3 and c["n"] == 240
+    assert c["log10_knee"]["err"] == pytest.approx(0.03 / math.sqrt(3))
+    assert c["spectrum_S"] == [1.0, 0.5]
+
+
+def test_whole_command_on_tiny_pipes(tmp_path, capsys):
+    from granviz.runs.runner import run_to_file
+    from granviz.studies.pipe_length import pipe_length_specs as specs_of
+
+    out = tmp_path / "study"
+    out.mkdir()
+    specs = specs_of(out, lengths=[40, 48], st_values=[10], seeds=2, t_record=60, t_skip=6,
+                     overrides={"hydro": "rpy", "dt": 0.3})
+    # an interrupted run: SIGINT at sample 100 (t = 30) stops it with a checkpoint there
+    part = specs[-1]
+
+    def interrupt(sim, i):
+        if i == 100:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    res = run_to_file(part.params, part.t_end, part.path + ".part", grid=part.grid,
+                      progress=False, flush_every=3.0, callback=interrupt)
+    assert res.interrupted and not res.complete and res.t < part.t_end
+
+    assert cli.main(["study", "pipe-length", "--out", str(out)] + TINY) == 0
+    printed = capsys.readouterr().out
+    assert "| 10 | 40 | 15 | 2 |" in printed and "## Verdict" in printed
+    files = sorted(p for p in os.listdir(out) if p.endswith(".h5"))
+    assert files == sorted(os.path.basename(s.path) for s in specs)
+    assert not [p for p in os.listdir(out) if p.endswith(".part")]
+    summ = json.loads((out / "pipe_length.json").read_text())
+    assert summ["schema"] == "granviz.pipe_length" and len(summ["runs"]) == 4
+    status = {r["file"]: r["status"] for r in summ["runs"]}
+    assert status[os.path.basename(part.path)] == "resumed"
+    assert sum(v == "new" for v in status.values()) == 3
+    assert set(summ["workers_seen"]) and len(summ["workers_seen"]) <= 2
+    for r in summ["runs"]:
+        assert r["n_record"] == 200 and math.isfinite(r["V_bar"]) and r["V_bar"] > 0
+        assert math.isfinite(r["log10_knee"])
+    for c in summ["cells"]:
+        assert c["n_seeds"] == 2 and c["log10_knee"]["err"] is not None
+    assert summ["verdicts"]["10"]["verdict"] in ("periodicity", "intrinsic", "undecided")
+    for name in ("spectra", "knee", "kymograph"):
+        assert (out / f"pipe_length_{name}.png").read_bytes().startswith(PNG_SIGNATURE)
+    with RunFile(part.path) as rf:
+        assert rf.complete and rf.sampling["n_slabs"] == 12 and rf.sampling["n_bins"] == 48
+        resumed = rf.slab_density
+    # the resumed run is bitwise the uninterrupted one
+    ref = tmp_path / "ref.h5"
+    run_to_file(part.params, part.t_end, ref, grid=part.grid, progress=False)
+    with RunFile(ref) as rf:
+        np.testing.assert_array_equal(rf.slab_density, resumed)
+
+    # a rerun skips every finished file and leaves it untouched
+    digests = {p: _digest(out / p) for p in files}
+    assert cli.main(["study", "pipe-length", "--out", str(out)] + TINY) == 0
+    capsys.readouterr()
+    summ2 = json.loads((out / "pipe_length.json").read_text())
+    assert all(r["status"] == "skipped" for r in summ2["runs"])
+    assert {p: _digest(out / p) for p in files} == digests
+
+
+def test_command_bad_input(tmp_path, capsys):
+    assert cli.main(["study", "pipe-length", "--out", str(tmp_path), "--lengths", "84"]
+                    + ["--hydro", "rpy", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "N = 0.375 Lz" in err and len(err.strip().splitlines()) == 1
+    assert cli.main(["study", "pipe-length", "--out", str(tmp_path), "--dt", "0.3"]) == 2
+    assert "--hydro" in capsys.readouterr().err
