@@ -49,6 +49,8 @@ def add_arguments(p):
                    help="workers of the default LocalCluster (default 2)")
     p.add_argument("--retries", type=int, default=3,
                    help="extra attempts of a run after an error or lost workers (default 3)")
+    p.add_argument("--report-only", action="store_true",
+                   help="run nothing: analyse the finished run files in --out, list the missing")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -79,7 +81,8 @@ def main(args):
     import math
 
     from granviz.runs.runfile import RunFileError
-    from granviz.studies.pipe_length import pipe_length_markdown, run_pipe_length
+    from granviz.studies.pipe_length import (pipe_length_markdown, report_finished,
+                                             run_pipe_length)
 
     if args.scheduler is not None and args.workers != 2:
         raise CommandError("--workers sizes the LocalCluster; it makes no sense with --scheduler")
@@ -87,6 +90,14 @@ def main(args):
         raise CommandError(f"--t-skip must be a time >= 0, got {args.t_skip:g}")
     over, label, note = hydro_settings(args)
     try:
+        if args.report_only:
+            s = report_finished(args.out, lengths=args.lengths, st_values=args.st,
+                                seeds=args.seeds, overrides=over, hydro_label=label,
+                                accuracy_note=note, f0_factor=args.f0_factor,
+                                t_record=args.t_record, t_skip=args.t_skip)
+            print(pipe_length_markdown(s))
+            print("wrote " + ", ".join(s["paths"].values()))
+            return 0
         s = run_pipe_length(args.out, lengths=args.lengths, st_values=args.st,
                             seeds=args.seeds, overrides=over, hydro_label=label,
                             accuracy_note=note, f0_factor=args.f0_factor,

@@ -68,7 +68,8 @@ from granviz.runs.sampling import DT_SAMPLE, SamplingGrid
 __all__ = ["PipeRun", "DENSITY", "SLAB_HEIGHT", "DEFAULT_LENGTHS", "DEFAULT_ST",
            "VC_GUESS", "record_time", "position_every_for", "pipe_grid", "pipe_length_specs",
            "ensure_pipe_run", "count_bands", "analyze_pipe_run", "summarize_pipe_length",
-           "pipe_length_markdown", "run_pipe_length", "estimate_file_bytes"]
+           "pipe_length_markdown", "run_pipe_length", "report_finished", "write_outputs",
+           "estimate_file_bytes"]
 
 #: Spheres per a of pipe (Ichiki 1995: N = 30 in Lz = 80).
 DENSITY = 0.375
@@ -502,7 +503,11 @@ def summarize_pipe_length(runs, z=2.0):
                         key=lambda r: r["seed"])
             if not rs:
                 continue
+            walls = [r["wall_time"] for r in rs if r.get("status") in ("new", "resumed")
+                     and r.get("wall_time") is not None]
             c = {"st": st, "lz": lz, "n": int(round(DENSITY * lz)), "n_seeds": len(rs),
+                 "wall_time_s": float(np.median(walls)) if walls else None,
+                 "file_bytes": max((r.get("file_bytes", 0) for r in rs), default=0),
                  "seeds": [r["seed"] for r in rs],
                  "knees_at_edge": int(sum(bool(r.get("knee_at_edge")) for r in rs)),
                  "t_record": float(rs[0].get("t_record", math.nan))}
@@ -564,7 +569,8 @@ def pipe_length_markdown(summary):
     if s.get("accuracy_note"):
         lines += [s["accuracy_note"], ""]
     cols = ["St'", "Lz", "N", "seeds", "record (a/U0)", "V-bar", "V_c", "f_c/f0", "f_s/f0",
-            "alpha", "bands / 80 a", "knee f_k (U0/a)", "f_k/f0", "f_k Lz/V_c", "slopes lo/hi"]
+            "alpha", "bands / 80 a", "knee f_k (U0/a)", "f_k/f0", "f_k Lz/V_c", "slopes lo/hi",
+            "wall s / run", "file MB"]
     lines += ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for c in summary["cells"]:
         lk = c["log10_knee"]
@@ -579,7 +585,9 @@ def pipe_length_markdown(summary):
             f"{c['t_record']:.0f}", _fmt(c["V_bar"]), _fmt(c["V_c"]),
             _fmt(c["f_c_over_f0"], ".2f"), _fmt(c["f_s_over_f0"], ".0f"),
             _fmt(c["alpha"], ".2f"), _fmt(c["bands_per_80a"], ".2f"), fk, p(lo), p(sc),
-            f"{_fmt(c['knee_a_lo'], '.2f')} / {_fmt(c['knee_a_hi'], '.2f')}"]) + " |")
+            f"{_fmt(c['knee_a_lo'], '.2f')} / {_fmt(c['knee_a_hi'], '.2f')}",
+            "-" if c.get("wall_time_s") is None else f"{c['wall_time_s']:.0f}",
+            f"{c.get('file_bytes', 0) / 1e6:.0f}"]) + " |")
     lines += ["", "## Verdict", ""]
     for st, v in summary["verdicts"].items():
         lines.append(f"- St' = {st}: **{v['verdict']}** ({v['reason']}).")
@@ -684,6 +692,91 @@ def kymograph_figure(path, t_window=None):
     return fig
 
 
+def _finish_summary(runs, specs, lengths, st_values, seeds, f0_factor, t_skip, t_record,
+                    hydro_label, accuracy_note, z, wall0):
+    summary = summarize_pipe_length(runs, z=z)
+    p0 = specs[0].params
+    done = {r["key"] for r in runs}
+    summary["missing"] = [s.key for s in specs if s.key not in done]
+    summary["settings"] = {
+        "lengths": [float(v) for v in lengths], "st_values": [float(v) for v in st_values],
+        "seeds": int(seeds), "f0_factor": float(f0_factor), "t_skip": float(t_skip),
+        "t_record": t_record, "density": DENSITY, "slab_height": SLAB_HEIGHT,
+        "kymo_bin": KYMO_BIN, "hydro": p0.hydro, "dt": p0.dt, "r_lub": p0.r_lub,
+        "hydro_every": p0.hydro_every, "hydro_method": p0.hydro_method,
+        "hydro_label": hydro_label or f"{p0.hydro} r_lub={p0.r_lub:g} every={p0.hydro_every} "
+                                      f"dt={p0.dt:g}",
+        "accuracy_note": accuracy_note,
+        "position_every": {f"{s.lz:g}": s.grid.position_every for s in specs},
+        "t_end": {s.key: s.t_end for s in specs},
+        "wall_time_s": _time.perf_counter() - wall0, "z": float(z)}
+    return summary
+
+
+def write_outputs(out_dir, summary):
+    """Write ``pipe_length.json``/``.md`` and the figures into ``out_dir``; their paths.
+
+    The kymograph figure is drawn from the longest pipe's first seed, whose
+    run file must be in ``out_dir``.
+    """
+    import json
+
+    from granviz.render.figures import fig_to_png_bytes
+    from granviz.studies.sweep import _atomic_write
+
+    out_dir = os.fspath(out_dir)
+    paths = {"json": os.path.join(out_dir, "pipe_length.json"),
+             "md": os.path.join(out_dir, "pipe_length.md"),
+             "spectra": os.path.join(out_dir, "pipe_length_spectra.png"),
+             "knee": os.path.join(out_dir, "pipe_length_knee.png"),
+             "kymograph": os.path.join(out_dir, "pipe_length_kymograph.png")}
+    _atomic_write(paths["json"], json.dumps(json_safe(summary), indent=1, allow_nan=False))
+    _atomic_write(paths["md"], pipe_length_markdown(summary))
+    _atomic_write(paths["spectra"], fig_to_png_bytes(spectra_figure(summary)), binary=True)
+    _atomic_write(paths["knee"], fig_to_png_bytes(knee_figure(summary)), binary=True)
+    runs = summary["runs"]
+    if runs:
+        longest = max(runs, key=lambda r: (r["lz"], -r["seed"]))
+        _atomic_write(paths["kymograph"], fig_to_png_bytes(kymograph_figure(
+            os.path.join(out_dir, longest["file"]))), binary=True)
+    else:
+        del paths["kymograph"]
+    return paths
+
+
+def report_finished(out_dir, lengths=DEFAULT_LENGTHS, st_values=DEFAULT_ST, seeds=3,
+                    overrides=None, hydro_label=None, accuracy_note=None, f0_factor=4.0,
+                    t_record=None, t_skip=T_SKIP, z=2.0):
+    """Analyse the finished run files of the study in ``out_dir`` (no simulation).
+
+    The runs of :func:`pipe_length_specs` whose complete file is present and
+    reaches its end time are analysed in this process; the others are listed
+    under ``missing`` in the summary.  Writes the outputs (:func:`write_outputs`).
+
+    Returns
+    -------
+    dict
+        The summary, with ``paths``.
+    """
+    wall0 = _time.perf_counter()
+    specs = pipe_length_specs(out_dir, lengths, st_values, seeds, overrides, f0_factor,
+                              t_record, t_skip)
+    runs = []
+    for s in specs:
+        st = _file_state(s.path) if os.path.exists(s.path) else None
+        if st is None or st[0] != s.params or not st[1] or st[2] < s.t_end - 1e-9:
+            continue
+        r = {"key": s.key, "st": s.st, "lz": s.lz, "seed": s.seed, "status": "skipped",
+             "file_bytes": os.path.getsize(s.path)}
+        r.update(analyze_pipe_run(s.path, t_skip=s.t_skip))
+        runs.append(r)
+    summary = _finish_summary(runs, specs, lengths, st_values, seeds, f0_factor, t_skip,
+                              t_record, hydro_label, accuracy_note, z, wall0)
+    summary["failed"] = {}
+    summary["paths"] = write_outputs(out_dir, summary)
+    return summary
+
+
 def run_pipe_length(out_dir, lengths=DEFAULT_LENGTHS, st_values=DEFAULT_ST, seeds=3,
                     overrides=None, hydro_label=None, accuracy_note=None, f0_factor=4.0,
                     t_record=None, t_skip=T_SKIP, scheduler=None, n_workers=2, retries=3,
@@ -715,13 +808,8 @@ def run_pipe_length(out_dir, lengths=DEFAULT_LENGTHS, st_values=DEFAULT_ST, seed
     dict
         The summary with ``settings``, ``failed``, ``paths``.
     """
-    import json
-
     from distributed import Client, KilledWorker, LocalCluster, as_completed
     from tqdm.auto import tqdm
-
-    from granviz.render.figures import fig_to_png_bytes
-    from granviz.studies.sweep import _atomic_write
 
     if isinstance(retries, bool) or not isinstance(retries, (int, np.integer)) or retries < 0:
         raise ValueError(f"retries must be an integer >= 0, got {retries!r}")
@@ -785,36 +873,12 @@ def run_pipe_length(out_dir, lengths=DEFAULT_LENGTHS, st_values=DEFAULT_ST, seed
             cluster.close()
 
     runs = [results[s.key] for s in specs if s.key in results]
-    summary = summarize_pipe_length(runs, z=z)
-    p0 = specs[0].params
-    summary["settings"] = {
-        "lengths": [float(v) for v in lengths], "st_values": [float(v) for v in st_values],
-        "seeds": int(seeds), "f0_factor": float(f0_factor), "t_skip": float(t_skip),
-        "t_record": t_record, "density": DENSITY, "slab_height": SLAB_HEIGHT,
-        "kymo_bin": KYMO_BIN, "hydro": p0.hydro, "dt": p0.dt, "r_lub": p0.r_lub,
-        "hydro_every": p0.hydro_every, "hydro_method": p0.hydro_method,
-        "hydro_label": hydro_label or f"{p0.hydro} r_lub={p0.r_lub:g} every={p0.hydro_every} "
-                                      f"dt={p0.dt:g}",
-        "accuracy_note": accuracy_note,
-        "position_every": {f"{s.lz:g}": s.grid.position_every for s in specs},
-        "t_end": {s.key: s.t_end for s in specs},
-        "wall_time_s": _time.perf_counter() - wall0, "z": float(z)}
+    summary = _finish_summary(runs, specs, lengths, st_values, seeds, f0_factor, t_skip,
+                              t_record, hydro_label, accuracy_note, z, wall0)
     summary["scheduler"] = address
     summary["workers_seen"] = workers_seen
     summary["failed"] = failed
     summary["attempts"] = attempts
-    paths = {"json": os.path.join(out_dir, "pipe_length.json"),
-             "md": os.path.join(out_dir, "pipe_length.md"),
-             "spectra": os.path.join(out_dir, "pipe_length_spectra.png"),
-             "knee": os.path.join(out_dir, "pipe_length_knee.png"),
-             "kymograph": os.path.join(out_dir, "pipe_length_kymograph.png")}
-    _atomic_write(paths["json"], json.dumps(json_safe(summary), indent=1, allow_nan=False))
-    _atomic_write(paths["md"], pipe_length_markdown(summary))
-    _atomic_write(paths["spectra"], fig_to_png_bytes(spectra_figure(summary)), binary=True)
-    _atomic_write(paths["knee"], fig_to_png_bytes(knee_figure(summary)), binary=True)
-    if runs:
-        longest = max(runs, key=lambda r: (r["lz"], -r["seed"]))
-        _atomic_write(paths["kymograph"], fig_to_png_bytes(kymograph_figure(
-            os.path.join(out_dir, longest["file"]))), binary=True)
+    paths = write_outputs(out_dir, summary)
     summary["paths"] = paths
     return summary

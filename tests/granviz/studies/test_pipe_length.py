@@ -154,6 +154,14 @@ def test_whole_command_on_tiny_pipes(tmp_path, capsys):
     assert all(r["status"] == "skipped" for r in summ2["runs"])
     assert {p: _digest(out / p) for p in files} == digests
 
+    # --report-only analyses the finished files and lists what is missing
+    assert cli.main(["study", "pipe-length", "--out", str(out), "--report-only"]
+                    + TINY[:1] + ["40", "48", "56"] + TINY[3:]) == 0
+    assert "Not run: st10_lz56_seed0, st10_lz56_seed1" in capsys.readouterr().out
+    summ3 = json.loads((out / "pipe_length.json").read_text())
+    assert len(summ3["runs"]) == 4 and summ3["missing"] == ["st10_lz56_seed0", "st10_lz56_seed1"]
+    assert summ3["cells"][0]["log10_knee"] == summ2["cells"][0]["log10_knee"]
+
 
 def test_command_bad_input(tmp_path, capsys):
     assert cli.main(["study", "pipe-length", "--out", str(tmp_path), "--lengths", "84"]
