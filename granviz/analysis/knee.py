@@ -37,8 +37,15 @@ import math
 
 import numpy as np
 
-__all__ = ["KneeFit", "broken_power_law", "fit_knee", "knee_over_records", "knee_scaling",
-           "knee_verdict", "VERDICTS"]
+__all__ = [
+    "VERDICTS",
+    "KneeFit",
+    "broken_power_law",
+    "fit_knee",
+    "knee_over_records",
+    "knee_scaling",
+    "knee_verdict",
+]
 
 #: The possible answers of :func:`knee_verdict`.
 VERDICTS = ("periodicity", "intrinsic", "undecided")

@@ -81,8 +81,11 @@ def main(args):
     import math
 
     from granviz.runs.runfile import RunFileError
-    from granviz.studies.pipe_length import (pipe_length_markdown, report_finished,
-                                             run_pipe_length)
+    from granviz.studies.pipe_length import (
+        pipe_length_markdown,
+        report_finished,
+        run_pipe_length,
+    )
 
     if args.scheduler is not None and args.workers != 2:
         raise CommandError("--workers sizes the LocalCluster; it makes no sense with --scheduler")

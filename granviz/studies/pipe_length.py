@@ -65,11 +65,27 @@ from granviz.checks import json_safe
 from granviz.paper.table2 import seed_stat
 from granviz.runs.sampling import DT_SAMPLE, SamplingGrid
 
-__all__ = ["PipeRun", "DENSITY", "SLAB_HEIGHT", "DEFAULT_LENGTHS", "DEFAULT_ST",
-           "VC_GUESS", "record_time", "position_every_for", "pipe_grid", "pipe_length_specs",
-           "ensure_pipe_run", "count_bands", "analyze_pipe_run", "summarize_pipe_length",
-           "pipe_length_markdown", "run_pipe_length", "report_finished", "write_outputs",
-           "estimate_file_bytes"]
+__all__ = [
+    "DEFAULT_LENGTHS",
+    "DEFAULT_ST",
+    "DENSITY",
+    "SLAB_HEIGHT",
+    "VC_GUESS",
+    "PipeRun",
+    "analyze_pipe_run",
+    "count_bands",
+    "ensure_pipe_run",
+    "estimate_file_bytes",
+    "pipe_grid",
+    "pipe_length_markdown",
+    "pipe_length_specs",
+    "position_every_for",
+    "record_time",
+    "report_finished",
+    "run_pipe_length",
+    "summarize_pipe_length",
+    "write_outputs",
+]
 
 #: Spheres per a of pipe (Ichiki 1995: N = 30 in Lz = 80).
 DENSITY = 0.375

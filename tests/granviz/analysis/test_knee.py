@@ -5,8 +5,14 @@ import math
 import numpy as np
 import pytest
 
-from granviz.analysis.knee import (VERDICTS, broken_power_law, fit_knee, knee_over_records,
-                                   knee_scaling, knee_verdict)
+from granviz.analysis.knee import (
+    VERDICTS,
+    broken_power_law,
+    fit_knee,
+    knee_over_records,
+    knee_scaling,
+    knee_verdict,
+)
 
 F0 = 1.0 / 4096
 F = np.arange(1, 2049) * F0  # the one-sided grid of a 4096-sample record

@@ -17,8 +17,15 @@ import pytest
 
 from granviz import cli
 from granviz.runs.runfile import RunFile
-from granviz.studies.pipe_length import (DENSITY, count_bands, pipe_grid, pipe_length_specs,
-                                         position_every_for, record_time, summarize_pipe_length)
+from granviz.studies.pipe_length import (
+    DENSITY,
+    count_bands,
+    pipe_grid,
+    pipe_length_specs,
+    position_every_for,
+    record_time,
+    summarize_pipe_length,
+)
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 TINY = ["--lengths", "40", "48", "--st", "10", "--seeds", "2", "--t-record", "60",
