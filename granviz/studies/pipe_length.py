@@ -107,7 +107,8 @@ N_SPECTRUM_POINTS = 60
 
 CELL_QUANTITIES = ("V_bar", "V_c", "V_c_over_V_bar", "alpha", "f_c_over_f0", "f_s_over_f0",
                    "bands", "bands_per_80a", "log10_knee", "log10_knee_over_f0",
-                   "log10_knee_scaled", "knee_a_lo", "knee_a_hi")
+                   "log10_knee_scaled", "knee_a_lo", "knee_a_hi", "collisions_per_sample",
+                   "capped_fraction")
 
 
 @dataclass(frozen=True)
@@ -395,7 +396,9 @@ def analyze_pipe_run(path, t_skip=T_SKIP, max_kymo_rows=16384):
         U0/a), ``log10_knee`` (U0/a), ``log10_knee_over_f0``, ``log10_knee_scaled``
         (log10 of f_k Lz / V_c), ``bands``, ``bands_per_80a``, ``kymo_stride``,
         ``spectrum_f`` (U0/a), ``spectrum_S`` (log-binned), ``transient``,
-        ``note``.
+        ``collisions_per_sample`` (over the record), ``capped_fraction`` (samples
+        of the whole run whose steps all reached the collision sweep's event cap,
+        50 N + 1000 per step), ``note``.
     """
     import h5py
 
@@ -410,6 +413,8 @@ def analyze_pipe_run(path, t_skip=T_SKIP, max_kymo_rows=16384):
         times = rf.sample_times
         slab_all = rf.slab_density
         vb_all = rf.v_bar
+        nc_all = rf.n_collisions
+        sample_every = int(sm["sample_every"])
         n_samples = rf.n_samples
     lz = float(params.box[2])
     first = int(np.searchsorted(times, float(t_skip) + 1e-9))
@@ -454,6 +459,15 @@ def analyze_pipe_run(path, t_skip=T_SKIP, max_kymo_rows=16384):
         tr = math.nan
     bands = count_bands(kymo, dz=dz)
     sf, sS = _log_binned(f, S)
+    # the collision sweep stops a step at 50 N + 1000 contact events (sim.simulation);
+    # a sample whose steps all reached it is a jammed, chattering configuration
+    cap = (50 * int(params.n) + 1000) * sample_every
+    dnc = np.diff(nc_all)
+    capped = float(np.mean(dnc >= cap)) if dnc.size else math.nan
+    first_capped = np.flatnonzero(dnc >= cap)
+    if first_capped.size:
+        notes.append(f"event cap reached in {capped:.1%} of samples, first at "
+                     f"t = {times[first_capped[0] + 1]:g}")
     return {"file": os.path.basename(os.fspath(path)), "lz": lz, "n": int(params.n), "st": float(params.st),
             "n_record": int(n), "t_record": n * dt_s, "f0": f0, "V_bar": v_bar, "V_c": v_c,
             "V_c_over_V_bar": v_c / v_bar if v_bar else math.nan,
@@ -464,6 +478,8 @@ def analyze_pipe_run(path, t_skip=T_SKIP, max_kymo_rows=16384):
             "knee_at_edge": bool(knee.get("at_edge", False)),
             "bands": bands, "bands_per_80a": bands * 80.0 / lz, "kymo_stride": stride,
             "spectrum_f": sf, "spectrum_S": sS, "transient": tr, "t_skip": float(t_skip),
+            "collisions_per_sample": float(dnc[first - 1:].mean()) if dnc.size else math.nan,
+            "capped_fraction": capped,
             "note": "; ".join(notes)}
 
 
@@ -586,7 +602,7 @@ def pipe_length_markdown(summary):
         lines += [s["accuracy_note"], ""]
     cols = ["St'", "Lz", "N", "seeds", "record (a/U0)", "V-bar", "V_c", "f_c/f0", "f_s/f0",
             "alpha", "bands / 80 a", "knee f_k (U0/a)", "f_k/f0", "f_k Lz/V_c", "slopes lo/hi",
-            "wall s / run", "file MB"]
+            "wall s / run", "file MB", "event-capped samples"]
     lines += ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for c in summary["cells"]:
         lk = c["log10_knee"]
@@ -603,7 +619,7 @@ def pipe_length_markdown(summary):
             _fmt(c["alpha"], ".2f"), _fmt(c["bands_per_80a"], ".2f"), fk, p(lo), p(sc),
             f"{_fmt(c['knee_a_lo'], '.2f')} / {_fmt(c['knee_a_hi'], '.2f')}",
             "-" if c.get("wall_time_s") is None else f"{c['wall_time_s']:.0f}",
-            f"{c.get('file_bytes', 0) / 1e6:.0f}"]) + " |")
+            f"{c.get('file_bytes', 0) / 1e6:.0f}", _fmt(c["capped_fraction"], ".2f")]) + " |")
     lines += ["", "## Verdict", ""]
     for st, v in summary["verdicts"].items():
         lines.append(f"- St' = {st}: **{v['verdict']}** ({v['reason']}).")

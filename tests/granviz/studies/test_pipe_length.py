@@ -139,6 +139,7 @@ def test_whole_command_on_tiny_pipes(tmp_path, capsys):
     for r in summ["runs"]:
         assert r["n_record"] == 200 and math.isfinite(r["V_bar"]) and r["V_bar"] > 0
         assert math.isfinite(r["log10_knee"])
+        assert r["capped_fraction"] == 0.0 and r["collisions_per_sample"] < 50
     for c in summ["cells"]:
         assert c["n_seeds"] == 2 and c["log10_knee"]["err"] is not None
     assert summ["verdicts"]["10"]["verdict"] in ("periodicity", "intrinsic", "undecided")
