@@ -47,6 +47,9 @@ __all__ = [
     "knee_verdict",
 ]
 
+#: Smallest error of log10 f_k used as a weight (dex).
+MIN_ERR = 1e-3
+
 #: The possible answers of :func:`knee_verdict`.
 VERDICTS = ("periodicity", "intrinsic", "undecided")
 
@@ -221,7 +224,8 @@ def knee_scaling(lz, log10_f_k, log10_f_k_err):
     log10_f_k, log10_f_k_err : array_like, shape (m,)
         Knee (any fixed frequency unit) and its standard error; points with a
         non-finite value are dropped, non-finite or zero errors are replaced by
-        the largest finite error (or 1 if none is).
+        the largest finite error (or 1 if none is); errors below
+        :data:`MIN_ERR` are raised to it.
 
     Returns
     -------
@@ -242,7 +246,9 @@ def knee_scaling(lz, log10_f_k, log10_f_k_err):
         raise ValueError(f"knee_scaling needs at least 2 distinct lengths, got {np.unique(x).size}")
     good = np.isfinite(e) & (e > 0)
     fill = float(e[good].max()) if np.any(good) else 1.0
-    e = np.where(good, e, fill)
+    # seeds whose knees land on one binned point give a spread of ~1e-16 dex; the
+    # knee is located on log bins ~0.1 dex wide, so errors are floored at 1e-3 dex
+    e = np.maximum(np.where(good, e, fill), MIN_ERR)
     w = 1.0 / e ** 2
     A = np.column_stack([np.ones_like(x), x])
     cov = np.linalg.inv(A.T @ (A * w[:, None]))

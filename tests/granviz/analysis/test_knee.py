@@ -83,6 +83,12 @@ def test_knee_scaling_recovers_a_slope():
     assert out["slope_err"] == pytest.approx(expected, rel=1e-9)
 
 
+def test_knee_scaling_with_a_vanishing_error():
+    # two seeds on one binned point: an error of 1e-17 dex must not make the fit singular
+    out = knee_scaling([80.0, 160.0, 320.0], [-2.0, -2.3, -2.6], [1e-17, 0.05, 0.05])
+    assert out["slope"] == pytest.approx(-0.3 / math.log10(2), abs=1e-9)
+
+
 def _knees(rule, rng, err=0.04):
     lz = np.array([80, 160, 320, 640, 1280.0])
     vc = 0.1
