@@ -522,7 +522,9 @@ def summarize_pipe_length(runs, z=2.0):
         :func:`granviz.paper.table2.seed_stat` per quantity, the seed-averaged
         log-binned ``spectrum_f``/``spectrum_S``), ``verdicts`` (per St':
         :func:`granviz.analysis.knee.knee_verdict`, plus ``lz``, ``log10_knee``,
-        ``log10_knee_err``).
+        ``log10_knee_err``).  A cell whose knee lies on the lower limit of the fit
+        range in more than half of its seeds has ``knee_resolved`` False and
+        enters the verdict as no value (the knee is only bounded from above).
     """
     from granviz.analysis.knee import knee_verdict
 
@@ -553,8 +555,13 @@ def summarize_pipe_length(runs, z=2.0):
     verdicts = {}
     for st in st_axis:
         cs = [c for c in cells if c["st"] == st]
+        for c in cs:
+            # a knee on the lowest point the fit allows is a bound (the knee lies at or
+            # below it), not a value; the record grows with Lz, so such bounds would
+            # move as 1/Lz by construction and must not enter the verdict
+            c["knee_resolved"] = c["knees_at_edge"] * 2 <= c["n_seeds"]
         lz = [c["lz"] for c in cs]
-        y = [c["log10_knee"]["mean"] for c in cs]
+        y = [c["log10_knee"]["mean"] if c["knee_resolved"] else math.nan for c in cs]
         e = [c["log10_knee"]["err"] for c in cs]
         y = [math.nan if v is None else v for v in y]
         e = [math.nan if v is None else v for v in e]
@@ -607,6 +614,8 @@ def pipe_length_markdown(summary):
     for c in summary["cells"]:
         lk = c["log10_knee"]
         fk = "n/a" if lk["mean"] is None or not math.isfinite(lk["mean"]) else (
+            f"at the range edge in {c['knees_at_edge']} of {c['n_seeds']} seeds: <= "
+            f"{10 ** lk['mean']:.3g}, not resolved") if not c.get("knee_resolved", True) else (
             f"{10 ** lk['mean']:.3g} (log10 {lk['mean']:.2f} ± "
             f"{lk['err'] if lk['err'] is not None and math.isfinite(lk['err']) else float('nan'):.2f})")
         lo, sc = c["log10_knee_over_f0"], c["log10_knee_scaled"]

@@ -21,6 +21,7 @@ from granviz.studies.pipe_length import (
     DENSITY,
     count_bands,
     pipe_grid,
+    pipe_length_markdown,
     pipe_length_specs,
     position_every_for,
     record_time,
@@ -103,6 +104,22 @@ def test_summary_verdicts_on_synthetic_knees():
     assert c["n_seeds"] == 3 and c["n"] == 240
     assert c["log10_knee"]["err"] == pytest.approx(0.03 / math.sqrt(3))
     assert c["spectrum_S"] == [1.0, 0.5]
+
+
+def test_knees_on_the_range_edge_do_not_enter_the_verdict():
+    # at the three longest lengths every seed's knee is on the lowest allowed point:
+    # bounds that move as 1/Lz only because the record does
+    runs = []
+    for lz in [80.0, 160.0, 320.0, 640.0]:
+        for seed, o in enumerate([-0.03, 0.0, 0.03]):
+            r = _run(100.0, lz, seed, math.log10(0.05 / lz) + o)
+            r["knee_at_edge"] = lz > 80.0
+            runs.append(r)
+    s = summarize_pipe_length(runs)
+    v = s["verdicts"]["100"]
+    assert v["verdict"] == "undecided" and v["all"] is None
+    assert [c["knee_resolved"] for c in s["cells"]] == [True, False, False, False]
+    assert "not resolved" in pipe_length_markdown(s)
 
 
 def test_whole_command_on_tiny_pipes(tmp_path, capsys):
