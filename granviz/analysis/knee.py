@@ -273,7 +273,8 @@ def knee_verdict(lz, log10_f_k, log10_f_k_err, n_long=3, z=2.0):
     - ``"intrinsic"``: over the ``n_long`` longest lengths ``|s_long| <= z
       sigma_long`` and ``|s_long + 1| > z sigma_long`` - the knee has
       settled; its value is the weighted mean of log10 f_k over those lengths;
-    - ``"undecided"`` otherwise (error bars too wide, or too few lengths).
+    - ``"undecided"`` otherwise (error bars too wide), and whenever fewer than
+      ``n_long`` lengths have a knee (the slope is then still given in ``all``).
 
     Parameters
     ----------
@@ -306,6 +307,12 @@ def knee_verdict(lz, log10_f_k, log10_f_k_err, n_long=3, z=2.0):
            "settled_log10_f_k_err": math.nan, "z": float(z), "n_long": int(n_long)}
     if np.unique(lz).size < 2:
         out["reason"] = f"{np.unique(lz).size} length(s) with a knee: no slope"
+        return out
+    if np.unique(lz).size < int(n_long):
+        out["reason"] = (f"{np.unique(lz).size} lengths with a knee; the rules need at least "
+                         f"n_long = {int(n_long)}")
+        if np.unique(lz).size >= 2:
+            out["all"] = knee_scaling(lz, y, e)
         return out
     allfit = knee_scaling(lz, y, e)
     out["all"] = allfit

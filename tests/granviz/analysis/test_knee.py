@@ -133,6 +133,10 @@ def test_verdict_undecided_with_wide_errors_or_one_length():
     lz, y, _ = _knees("periodic", rng, err=0.01)
     v = knee_verdict(lz[:3], y[:3], np.full(3, 2.0))
     assert v["verdict"] == "undecided"
+    # two lengths one decade apart in slope from -1 are not enough: n_long = 3 needed
+    v2 = knee_verdict([80.0, 160.0], [-2.86, -2.88], [0.01, 0.01])
+    assert v2["verdict"] == "undecided" and v2["all"]["slope"] == pytest.approx(
+        -0.02 / math.log10(2), abs=1e-9)
     v1 = knee_verdict([80.0], [-3.0], [0.1])
     assert v1["verdict"] == "undecided" and v1["all"] is None
     assert set(VERDICTS) == {"periodicity", "intrinsic", "undecided"}
