@@ -10,6 +10,7 @@ import math
 from dataclasses import dataclass, fields, replace
 
 HYDRO_LEVELS = ("none", "rpy", "sd")
+RESTITUTION_RULES = ("elastic", "wet")
 
 #: Paper runs of Ichiki (1995), Table I: (St', N). All in a 6 x 2 x 80 cell.
 PRESETS = {
@@ -83,6 +84,20 @@ class SimParams:
     gap_min : float
         Smallest surface gap (units of a) at which lubrication is
         evaluated; closer pairs use this gap. Never evaluate at gap 0.
+    restitution : {"elastic", "wet"}
+        Contact rule at St' > 0: "elastic" (the paper's) or "wet", the
+        restitution e = exp(-35 / St_impact) of a sphere in a viscous
+        fluid with St_impact = St' u_n (:func:`sim.collisions.restitution`).
+    rest_speed : float
+        Resting threshold, U0 (>= 0; 0 is off, the paper's pure rule). At
+        finite St' > 0 a contact whose rebound speed e u_n would fall below
+        it, or the second contact of a pair within one step, rests: its
+        normal relative velocity is held at zero while the pair is pressed
+        together, and released as soon as the motion would separate it
+        (:mod:`sim.collisions`). Off by default: in clusters of tens of
+        spheres the resting projection (projected Gauss-Seidel) does not yet
+        converge, and resting pairs it leaves approaching chatter into the
+        event cap; 0.01 holds pairs and small clusters (tested).
     """
 
     st: float = 10.0
@@ -98,6 +113,8 @@ class SimParams:
     hydro_every: int = 1
     hydro_move: float = 0.0
     gap_min: float = 1e-6
+    restitution: str = "elastic"
+    rest_speed: float = 0.0
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen)
@@ -161,6 +178,13 @@ class SimParams:
             raise ValueError(f"SimParams.gap_min must lie in [1e-12, 1) (below 1e-12 the "
                              f"resistance is singular to double precision), got {self.gap_min!r}")
         set_("gap_min", g)
+        if not isinstance(self.restitution, str) or self.restitution not in RESTITUTION_RULES:
+            raise ValueError(f"SimParams.restitution must be one of {RESTITUTION_RULES}, "
+                             f"got {self.restitution!r}")
+        rs = _real("rest_speed", self.rest_speed)
+        if rs < 0:
+            raise ValueError(f"SimParams.rest_speed must be >= 0 (0 is off), got {self.rest_speed!r}")
+        set_("rest_speed", rs)
 
     @classmethod
     def preset(cls, name, **overrides):
@@ -183,7 +207,10 @@ class SimParams:
 
     @classmethod
     def from_dict(cls, d):
-        """Inverse of :meth:`to_dict`; unknown keys are an error."""
+        """Inverse of :meth:`to_dict`; unknown keys are an error, missing ones take defaults
+
+        (so that parameters stored before a field existed still load).
+        """
         names = {f.name for f in fields(cls)}
         extra = set(d) - names
         if extra:

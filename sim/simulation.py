@@ -9,8 +9,10 @@ in the x-z plane (DESIGN.md, "The model"). One step of length dt:
    since then; not at St' = inf, where neither gravity nor hydrodynamics
    act;
 2. every sphere follows the exact relaxation trajectory with v_t held
-   (:mod:`sim.integrate`) while an event-driven sweep resolves elastic
-   contacts at the moment they happen (:mod:`sim.collisions`);
+   (:mod:`sim.integrate`) while an event-driven sweep resolves contacts
+   at the moment they happen (:mod:`sim.collisions`): elastic or wet
+   (``restitution``), and at finite St' > 0 pairs pressed together come
+   to rest (``rest_speed``);
 3. the step counter advances, time = step_count * dt.
 
 St' may be changed between steps (``sim.st = value``) without a restart.
@@ -23,7 +25,8 @@ import time
 
 import numpy as np
 
-from .collisions import advance, min_gap
+from .cell import max_displacement
+from .collisions import advance_contacts, min_gap
 from .hydro import HydroModel
 from .linalg import HydroError, check_info
 from .params import SimParams
@@ -57,6 +60,17 @@ class Simulation:
     max_overlap : float
         Deepest overlap (units of a) seen at the end of a step by the
         overlap check, before it pushes spheres apart.
+    n_event_cap_hits : int
+        Steps that reached the cap on contact events (50 N + 1000 per step)
+        and finished their motion without events (then the overlap check
+        runs). 0 normally; never hidden.
+    rest_energy_removed : float
+        Kinetic energy removed by resting contacts so far, per sphere mass
+        (the drop of 0.5 sum |v|^2 at each resting projection), U0^2.
+    n_rest_events : int
+        Contacts that came to rest instead of rebounding, so far.
+    n_resting : int
+        Pairs resting now (read-only).
     check_overlaps : bool
         Run the overlap check after every step (default False: only when
         the contact search says it may find something, see
@@ -88,6 +102,10 @@ class Simulation:
         self.n_collisions = 0
         self.n_repairs = 0
         self.max_overlap = 0.0
+        self.n_event_cap_hits = 0
+        self.rest_energy_removed = 0.0
+        self.n_rest_events = 0
+        self._n_rest = 0
         if math.isinf(self._st):
             # paper run (e): start at the terminal velocities of the initial
             # configuration, then move ballistically
@@ -121,6 +139,9 @@ class Simulation:
             self._kernel_args = (code, tab, hx, hz, tlx, float(self._box[1]), tlz, sxx, szz,
                                  float(h.r_lub), float(h.gap_min))
         n_all = params.n + len(self._wall)
+        # resting pairs: at most 6 mobile and 2 wall contacts per sphere
+        self._rest = np.zeros((4 * params.n + 16, 2), dtype=np.int64)
+        self._rest_args = (float(params.rest_speed), params.restitution == "wet", self._rest)
         self._work = (np.zeros((n_all, 2)), np.zeros((2 * n_all, 2 * n_all)),
                       np.zeros(2 * params.n), np.zeros((params.n, 2)))
 
@@ -205,11 +226,16 @@ class Simulation:
 
     def _moved_since_vt(self):
         """Largest displacement (minimum image) since the last v_t update."""
-        d = self._xz - self._xz_vt
-        lx, lz = self._box[0], self._box[2]
-        d[:, 0] -= lx * np.round(d[:, 0] / lx)
-        d[:, 1] -= lz * np.round(d[:, 1] / lz)
-        return float(np.sqrt(np.max(np.einsum("ij,ij->i", d, d))))
+        return float(max_displacement(self._xz, self._xz_vt, self._box[0], self._box[2]))
+
+    @property
+    def n_resting(self):
+        """Pairs resting now (held in contact, see :mod:`sim.collisions`)."""
+        return self._n_rest
+
+    def resting_pairs(self):
+        """(K, 2) int64 resting pairs (i, j); j <= -2 is wall sphere -2 - j."""
+        return self._rest[:self._n_rest].copy()
 
     def min_gap(self):
         """Smallest surface gap over all pairs (images and wall included)."""
@@ -236,21 +262,27 @@ class Simulation:
         if self.profile or self._kernel_args is None:
             return self._step_profiled(n)
         p = self.params
-        out = self._kernel_out(7)
+        out = self._kernel_out()
         try:
             run_steps(n, self._xz, self._v, self._vt, self._xz_vt, self._wall, *self._work,
-                      *self._kernel_args, self._st, p.dt, 50 * p.n + 1000,
+                      *self._kernel_args, self._st, p.dt, self.max_events,
                       self.check_overlaps, self.step_count, p.hydro_every, p.hydro_move,
-                      out)
+                      *self._rest_args, out)
         finally:
             self._account(out)
         self._raise_kernel_error(out)
         return self
 
-    def _kernel_out(self, size):
+    @property
+    def max_events(self):
+        """Cap on contact events in one step (50 N + 1000)."""
+        return 50 * self.params.n + 1000
+
+    def _kernel_out(self):
         """A fresh totals array for a compiled call (see sim.stepper.run_steps)."""
-        out = np.zeros(size)
+        out = np.zeros(11)
         out[1] = self._vt_step
+        out[10] = self._n_rest
         return out
 
     def _account(self, out):
@@ -261,6 +293,10 @@ class Simulation:
         self.n_repairs += int(out[3])
         if out[4] > self.max_overlap:
             self.max_overlap = float(out[4])
+        self.n_event_cap_hits += int(out[7])
+        self.rest_energy_removed += float(out[8])
+        self.n_rest_events += int(out[9])
+        self._n_rest = int(out[10])
 
     @staticmethod
     def _raise_kernel_error(out):
@@ -314,12 +350,12 @@ class Simulation:
                 k = n_samples
             else:
                 p = self.params
-                out = self._kernel_out(7)
+                out = self._kernel_out()
                 try:
                     run_sampled(n_samples, every, self._xz, self._v, self._vt, self._xz_vt,
                                 self._wall, *self._work, *self._kernel_args, self._st, p.dt,
-                                50 * p.n + 1000, self.check_overlaps, self.step_count,
-                                p.hydro_every, p.hydro_move, xz, v, ev, out)
+                                self.max_events, self.check_overlaps, self.step_count,
+                                p.hydro_every, p.hydro_move, *self._rest_args, xz, v, ev, out)
                 finally:
                     self._account(out)
                     k = int(out[6])
@@ -348,8 +384,10 @@ class Simulation:
         """:meth:`step` part by part from Python, with timings."""
         p = self.params
         lx, lz = self._box[0], self._box[2]
-        max_events = 50 * p.n + 1000
+        max_events = self.max_events
         tm = self.timings
+        rest_speed, wet, rest = self._rest_args
+        stats = np.zeros(3)
         ballistic = math.isinf(self._st)
         for _ in range(n):
             if not ballistic and (self._vt_step < 0
@@ -359,8 +397,13 @@ class Simulation:
                 self._vt_step = self.step_count
                 self._xz_vt[:] = self._xz
             t0 = time.perf_counter()
-            ev, rep, depth = advance(self._xz, self._v, self._vt, self._wall, lx, lz,
-                                     self._st, p.dt, max_events, self.check_overlaps)
+            stats[:] = 0.0
+            ev, rep, depth, self._n_rest = advance_contacts(
+                self._xz, self._v, self._vt, self._wall, lx, lz, self._st, p.dt, max_events,
+                self.check_overlaps, rest_speed, wet, rest, self._n_rest, stats)
+            self.n_event_cap_hits += int(stats[0])
+            self.rest_energy_removed += float(stats[1])
+            self.n_rest_events += int(stats[2])
             if depth > self.max_overlap:
                 self.max_overlap = depth
             tm["collisions"] += time.perf_counter() - t0
@@ -400,6 +443,10 @@ class Simulation:
             "n_collisions": int(self.n_collisions),
             "n_repairs": int(self.n_repairs),
             "max_overlap": float(self.max_overlap),
+            "rest": self._rest[:self._n_rest].copy(),
+            "n_event_cap_hits": int(self.n_event_cap_hits),
+            "rest_energy_removed": float(self.rest_energy_removed),
+            "n_rest_events": int(self.n_rest_events),
         }
 
     @classmethod
@@ -422,4 +469,14 @@ class Simulation:
         self.n_collisions = int(state["n_collisions"])
         self.n_repairs = int(state["n_repairs"])
         self.max_overlap = float(state.get("max_overlap", 0.0))
+        # states saved before resting existed have none of these
+        rest = np.asarray(state.get("rest", np.zeros((0, 2))), dtype=np.int64).reshape(-1, 2)
+        if len(rest) > len(self._rest):
+            raise ValueError(f"state holds {len(rest)} resting pairs, more than the "
+                             f"{len(self._rest)} N = {params.n} allows")
+        self._rest[:len(rest)] = rest
+        self._n_rest = len(rest)
+        self.n_event_cap_hits = int(state.get("n_event_cap_hits", 0))
+        self.rest_energy_removed = float(state.get("rest_energy_removed", 0.0))
+        self.n_rest_events = int(state.get("n_rest_events", 0))
         return self

@@ -7,7 +7,7 @@ the far field from the fast-path table (:func:`sim.mobility.inplane_mobility`,
 :func:`sim.mobility.rpy_settling_velocity`), M^-1 and the resistance solve by
 LAPACK Cholesky (:func:`sim.linalg.potrf_potri`, :func:`sim.linalg.potrf_potrs`),
 the lubrication sum (:func:`sim.resistance.add_lubrication`) and the
-event-driven step (:func:`sim.collisions.advance`), so a run is bitwise the
+event-driven step (:func:`sim.collisions.advance_contacts`), so a run is bitwise the
 same on either path (tested).
 
 Why: a thread that steps a simulation beside other Python threads (the
@@ -21,7 +21,8 @@ import math
 import numpy as np
 from numba import njit
 
-from .collisions import advance
+from .cell import max_displacement
+from .collisions import advance_contacts
 from .linalg import potrf_potri, potrf_potrs
 from .mobility import inplane_mobility, rpy_settling_velocity
 from .resistance import add_lubrication
@@ -32,21 +33,6 @@ __all__ = ["run_steps", "run_sampled", "HYDRO_NONE", "HYDRO_RPY", "HYDRO_SD", "E
 HYDRO_NONE, HYDRO_RPY, HYDRO_SD = 0, 1, 2
 #: error codes of :func:`run_steps`: which Cholesky factorisation failed
 ERR_MOBILITY, ERR_RESISTANCE = 1, 2
-
-
-@njit(cache=True, nogil=True)
-def _moved_since(xz, xz_vt, lx, lz):
-    """Largest displacement (minimum image) between two configurations, a."""
-    best = 0.0
-    for i in range(xz.shape[0]):
-        dx = xz[i, 0] - xz_vt[i, 0]
-        dz = xz[i, 1] - xz_vt[i, 1]
-        dx -= lx * np.rint(dx / lx)
-        dz -= lz * np.rint(dz / lz)
-        d2 = dx * dx + dz * dz
-        if d2 > best:
-            best = d2
-    return math.sqrt(best)
 
 
 @njit(cache=True, nogil=True)
@@ -95,7 +81,8 @@ def _terminal(xz, wall, vt_new, xz_all, m, rhs, hydro, table, hx, hz, lx, ly, lz
 @njit(cache=True, nogil=True)
 def run_steps(n_steps, xz, v, vt, xz_vt, wall, work_xz, work_m, work_rhs, work_vt,
               hydro, table, hx, hz, lx, ly, lz, sxx, szz, r_lub, gap_min,
-              st, dt, max_events, check, step0, hydro_every, hydro_move, out):
+              st, dt, max_events, check, step0, hydro_every, hydro_move, rest_speed, wet,
+              rest, out):
     """Advance up to ``n_steps`` steps in place (positions, velocities, v_t).
 
     Parameters
@@ -126,12 +113,20 @@ def run_steps(n_steps, xz, v, vt, xz_vt, wall, work_xz, work_m, work_rhs, work_v
     hydro_every : int
     hydro_move : float
         When to recompute v_t (:class:`sim.SimParams`).
-    out : (>= 6,) float array
+    rest_speed : float
+    wet : bool
+        Resting threshold and restitution rule (:func:`sim.collisions.advance_contacts`).
+    rest : (K, 2) int64 array
+        Resting pairs; the first out[10] rows are valid (read and written).
+    out : (11,) float array
         Running totals, kept current after every step (so that they hold
         even if a kernel raises): out[0] steps done (add), out[1] the step
         at which v_t was computed (-1: never; read and written), out[2]
         contact events (add), out[3] overlap repairs (add), out[4] deepest
-        overlap (max), out[5] 0, or (error code) + 10 * (LAPACK info).
+        overlap (max), out[5] 0, or (error code) + 10 * (LAPACK info),
+        out[6] samples (:func:`run_sampled`), out[7] steps that hit the
+        event cap (add), out[8] kinetic energy removed by resting (add),
+        out[9] contacts that came to rest (add), out[10] resting pairs.
 
     Notes
     -----
@@ -145,7 +140,7 @@ def run_steps(n_steps, xz, v, vt, xz_vt, wall, work_xz, work_m, work_rhs, work_v
         vt_step = int(out[1])
         if not ballistic and (vt_step < 0 or step - vt_step >= hydro_every
                               or (hydro_move > 0.0
-                                  and _moved_since(xz, xz_vt, lx, lz) > hydro_move)):
+                                  and max_displacement(xz, xz_vt, lx, lz) > hydro_move)):
             code, info = _terminal(xz, wall, work_vt, work_xz, work_m, work_rhs, hydro,
                                    table, hx, hz, lx, ly, lz, sxx, szz, r_lub, gap_min)
             if code != 0:
@@ -157,7 +152,10 @@ def run_steps(n_steps, xz, v, vt, xz_vt, wall, work_xz, work_m, work_rhs, work_v
                 xz_vt[i, 0] = xz[i, 0]
                 xz_vt[i, 1] = xz[i, 1]
             out[1] = step
-        ev, rep, depth = advance(xz, v, vt, wall, lx, lz, st, dt, max_events, check)
+        ev, rep, depth, n_rest = advance_contacts(xz, v, vt, wall, lx, lz, st, dt, max_events,
+                                                  check, rest_speed, wet, rest, int(out[10]),
+                                                  out[7:10])
+        out[10] = n_rest
         out[0] += 1
         out[2] += ev
         out[3] += rep
@@ -169,8 +167,8 @@ def run_steps(n_steps, xz, v, vt, xz_vt, wall, work_xz, work_m, work_rhs, work_v
 @njit(cache=True, nogil=True)
 def run_sampled(n_samples, every, xz, v, vt, xz_vt, wall, work_xz, work_m, work_rhs,
                 work_vt, hydro, table, hx, hz, lx, ly, lz, sxx, szz, r_lub, gap_min,
-                st, dt, max_events, check, step0, hydro_every, hydro_move,
-                xz_out, v_out, events_out, out):
+                st, dt, max_events, check, step0, hydro_every, hydro_move, rest_speed, wet,
+                rest, xz_out, v_out, events_out, out):
     """:func:`run_steps` in ``n_samples`` chunks of ``every`` steps, sampling after each.
 
     Parameters
@@ -180,7 +178,7 @@ def run_sampled(n_samples, every, xz, v, vt, xz_vt, wall, work_xz, work_m, work_
         Receive the positions (a) and velocities (U0) after each chunk.
     events_out : (n_samples,) int64 array
         Receives the contact events since the call began, after each chunk.
-    out : (7,) float array
+    out : (11,) float array
         As in :func:`run_steps`, over the whole call, and out[6] the number
         of complete samples taken.
 
@@ -191,7 +189,7 @@ def run_sampled(n_samples, every, xz, v, vt, xz_vt, wall, work_xz, work_m, work_
         run_steps(every, xz, v, vt, xz_vt, wall, work_xz, work_m, work_rhs, work_vt,
                   hydro, table, hx, hz, lx, ly, lz, sxx, szz, r_lub, gap_min,
                   st, dt, max_events, check, step0 + int(out[0]), hydro_every,
-                  hydro_move, out)
+                  hydro_move, rest_speed, wet, rest, out)
         if out[5] != 0.0:
             break
         for i in range(nm):

@@ -122,3 +122,79 @@ def test_unchecked_steps_equal_checked_steps_bitwise():
     assert a.n_collisions == b.n_collisions > 0 and b.n_repairs == 0
     assert np.array_equal(a.positions, b.positions)
     assert np.array_equal(a.velocities, b.velocities)
+
+
+def _random_configuration(rng, n, box, wall):
+    from sim.placement import random_placement, wall_positions
+    w = wall_positions(box) if wall else np.zeros((0, 2))
+    xz = random_placement(n, box, int(rng.integers(1 << 30)), wall=w)
+    # crowd a few spheres against the periodic z boundary
+    k = min(4, n)
+    xz[:k, 1] = np.mod(rng.uniform(-1.5, 1.5, k), box[2])
+    from sim.placement import find_overlap
+    if find_overlap(np.vstack([xz, w]), box[0], box[2]) is not None:
+        return None
+    return xz, w
+
+
+@pytest.mark.parametrize("wall", [False, True])
+def test_cell_list_sweep_finds_the_events_of_the_all_pairs_sweep(wall):
+    from sim.collisions import earliest_event
+    rng = np.random.default_rng(12)
+    box = (6.0, 2.0, 80.0)
+    found = 0
+    tried = 0
+    while tried < 60:
+        c = _random_configuration(rng, int(rng.integers(5, 26)), box, wall)
+        if c is None:
+            continue
+        xz, w = c
+        tried += 1
+        n = len(xz)
+        v = rng.normal(scale=float(rng.choice([0.3, 1.0, 3.0])), size=(n, 2))
+        vt = rng.normal(scale=0.3, size=(n, 2)) + [0.0, -1.0]
+        for st, t_max in ((10.0, 0.3), (math.inf, 0.5), (0.0, 0.3), (0.5, 0.3)):
+            a = earliest_event(xz, v, vt, w, box[0], box[2], st, t_max, cells=True)
+            b = earliest_event(xz, v, vt, w, box[0], box[2], st, t_max, cells=False)
+            assert a == b  # same time, pair and flag: bitwise
+            found += a[1] >= 0
+    # the configurations do collide, across the z boundary and the x images too
+    assert found > 40
+
+
+def test_cell_list_contact_projection_equals_all_pairs():
+    from sim.collisions import project_contacts, touching_pairs
+    box = (6.0, 2.0, 80.0)
+    # touching pairs along z through the periodic boundary, across the x
+    # boundary, and on the wall column at x = 0 (wall spheres at z = 1, 3, ...)
+    xz = np.array([[3.0, 79.5], [3.0, 1.5], [5.5, 20.0], [1.5, 20.0], [2.0, 5.0],
+                   [3.0, 40.0], [3.0 + math.sqrt(3.0), 41.0]])
+    from sim.placement import wall_positions
+    w = wall_positions(box)
+    xz[4] = [2.0, w[2, 1]]  # touches wall sphere 2
+    rng = np.random.default_rng(1)
+    for cells in (True, False):
+        m, pi, pj, *_ = touching_pairs(xz, w, box[0], box[2], cells)
+        pairs = sorted(zip(pi[:m].tolist(), pj[:m].tolist()))
+        if cells:
+            ref = pairs
+    assert pairs == ref and (0, 1) in ref and (2, 3) in ref and (4, -4) in ref and (5, 6) in ref
+    v = rng.normal(size=(7, 2))
+    va, vb = v.copy(), v.copy()
+    sa = project_contacts(xz, va, w, box[0], box[2], 500, True)
+    sb = project_contacts(xz, vb, w, box[0], box[2], 500, False)
+    assert sa == sb and np.array_equal(va, vb)
+
+
+def test_cell_list_sweep_is_linear_in_n_for_a_long_pipe():
+    # what the cell list is for: 6 x 2 x 10240 with N = 3840 has far fewer
+    # candidate pairs than N^2 / 2 (count, not timing: see granviz bench collisions)
+    from sim.cell import n_z_cells, z_cells, z_neighbours
+    p = SimParams(n=3840, box=(6.0, 2.0, 10240.0), hydro="none", seed=0)
+    from sim.placement import random_placement
+    xz = random_placement(p.n, p.box, 0, wall=np.zeros((0, 2)))
+    nc = n_z_cells(p.box[2], 2.0 + 2.0 * 1.0 * 0.3, 2 * p.n + 8)
+    cell, start, order = z_cells(xz, p.box[2], nc)
+    buf = np.empty(p.n, np.int64)
+    pairs = sum(z_neighbours(cell[i], nc, start, order, i, buf) for i in range(p.n))
+    assert nc > 1000 and pairs < 10 * p.n

@@ -29,6 +29,11 @@ def test_defaults_are_the_paper_cell():
     ("tol", 0.0, "tol"),
     ("hydro_every", 0, "hydro_every"),
     ("gap_min", float("nan"), "gap_min"),
+    ("restitution", "sticky", "restitution"),
+    ("restitution", 0.5, "restitution"),
+    ("rest_speed", -0.01, "rest_speed"),
+    ("rest_speed", float("inf"), "rest_speed"),
+    ("rest_speed", "slow", "rest_speed"),
 ])
 def test_bad_input_names_the_field(field, value, words):
     with pytest.raises(ValueError, match=words.replace("[", r"\[").replace("]", r"\]")):
@@ -52,6 +57,14 @@ def test_dict_round_trip():
     assert SimParams.from_dict(p.to_dict()) == p
     with pytest.raises(ValueError, match="unknown"):
         SimParams.from_dict({**p.to_dict(), "colour": 1})
+
+
+def test_parameters_stored_before_the_contact_fields_take_their_defaults():
+    p = SimParams(restitution="wet", rest_speed=0.05)
+    assert SimParams.from_dict(p.to_dict()) == p
+    old = {k: v for k, v in p.to_dict().items() if k not in ("restitution", "rest_speed")}
+    q = SimParams.from_dict(old)
+    assert q.restitution == "elastic" and q.rest_speed == 0.0
 
 
 def test_bad_st_change_between_steps_is_refused():

@@ -1,0 +1,174 @@
+"""Resting contacts, the wet restitution rule and the event-cap count at St' > 0."""
+
+import math
+
+import numpy as np
+import pytest
+
+from sim import SimParams, Simulation
+from sim.collisions import REST_GAP, WET_STOKES, advance_contacts, restitution
+
+NO_WALL = np.zeros((0, 2))
+#: the resting threshold of these tests, U0
+REST = 0.01
+
+
+def _run(xz, v, vt, st, steps, dt=0.1, lx=6.0, lz=80.0, rest_speed=0.01, wet=False,
+         wall=NO_WALL, max_events=10_000, rest=None, n_rest=0):
+    """Steps of the collision kernel with v_t held; returns events, rests and stats."""
+    if rest is None:
+        rest = np.zeros((4 * len(xz) + 16, 2), np.int64)
+    stats = np.zeros(3)
+    events = 0
+    worst = np.inf
+    for _ in range(steps):
+        ev, rep, depth, n_rest = advance_contacts(xz, v, vt, wall, lx, lz, st, dt, max_events,
+                                                  True, rest_speed, wet, rest, n_rest, stats)
+        assert rep == 0
+        worst = min(worst, -depth)
+        events += ev
+    return events, n_rest, rest, stats, worst
+
+
+def _pressed_pair():
+    # the upper sphere settles faster than the lower one: the field presses them
+    xz = np.array([[3.0, 10.0], [3.0, 12.5]])
+    v = np.array([[0.0, -0.8], [0.0, -1.0]])
+    vt = np.array([[0.0, -0.8], [0.0, -1.0]])
+    return xz, v, vt
+
+
+def test_pressed_pair_comes_to_rest_within_a_few_events():
+    xz, v, vt = _pressed_pair()
+    events, n_rest, rest, stats, _ = _run(xz, v, vt, 10.0, 2000)
+    assert n_rest == 1 and tuple(rest[0]) == (0, 1)
+    # elastic bounces, each slower than the last (drag), until the rebound
+    # is below rest_speed: 30 of them from the 0.2 U0 first impact
+    assert events <= 40
+    gap = xz[1, 1] - xz[0, 1] - 2.0
+    assert abs(gap) < 1e-10  # the resting tolerance (1e-10 U0) over a step
+    assert abs(v[0, 1] - v[1, 1]) < 1e-12  # no normal relative velocity
+    # momentum of the pair relaxes to the mean terminal velocity (no wall)
+    assert abs(v[0, 1] + 0.9) < 1e-9
+    assert stats[1] > 0.0 and stats[2] >= 1
+
+
+def test_pressed_pair_without_resting_chatters():
+    # the storm the resting rule removes: the same pair, resting off
+    xz, v, vt = _pressed_pair()
+    events, n_rest, *_ = _run(xz, v, vt, 10.0, 2000, rest_speed=0.0)
+    assert n_rest == 0
+    # measured: 37 bounces by t = 100, 1067 by t = 200, 29946 by t = 300
+    assert events > 1000
+
+
+def test_pressed_column_of_ten_comes_to_rest():
+    # a column of 10 spheres 0.05 apart, each settling 0.01 faster than the
+    # one below it: every gap closes and stays closed
+    z = 10.0 + 2.05 * np.arange(10)
+    xz = np.column_stack([np.full(10, 3.0), z])
+    vt = np.column_stack([np.zeros(10), -1.0 - 0.01 * np.arange(10)])
+    v = vt.copy()
+    events, n_rest, rest, stats, worst = _run(xz, v, vt, 10.0, 3000)
+    assert n_rest == 9
+    assert events <= 60
+    gaps = np.diff(xz[:, 1]) - 2.0
+    assert np.all(np.abs(gaps) < 1e-10)
+    assert np.ptp(v[:, 1]) < 1e-9  # the column moves as one
+    assert abs(v[:, 1].mean() - vt[:, 1].mean()) < 1e-9
+
+
+def test_resting_pair_lets_go_when_the_field_pulls_it_apart():
+    xz, v, vt = _pressed_pair()
+    _, n_rest, rest, _, _ = _run(xz, v, vt, 10.0, 2000)
+    assert n_rest == 1
+    # now the lower sphere settles faster: the pair separates on the free
+    # relaxation trajectory from zero relative velocity,
+    # gap(t) = 0.2 t - 0.2 St' (1 - exp(-t/St'))
+    vt[:] = [[0.0, -1.1], [0.0, -0.9]]
+    gap0 = xz[1, 1] - xz[0, 1] - 2.0
+    events, n_rest, *_ = _run(xz, v, vt, 10.0, 50, rest=rest, n_rest=n_rest)
+    t = 5.0
+    expected = 0.2 * t - 0.2 * 10.0 * (1.0 - math.exp(-t / 10.0))
+    assert events == 0 and n_rest == 0
+    assert abs((xz[1, 1] - xz[0, 1] - 2.0) - gap0 - expected) < 1e-9
+    assert expected > REST_GAP
+
+
+def test_resting_on_a_wall_sphere():
+    # a sphere pressed by gravity onto a fixed sphere below it rests on it
+    wall = np.array([[3.0, 10.0]])
+    xz = np.array([[3.0, 12.3]])
+    v = np.array([[0.0, -1.0]])
+    vt = v.copy()
+    events, n_rest, rest, _, _ = _run(xz, v, vt, 10.0, 2000, wall=wall)
+    assert n_rest == 1 and tuple(rest[0]) == (0, -2)
+    assert events <= 200  # measured: 150 bounces from the 1 U0 first impact, then at rest
+    assert abs(np.hypot(*(xz[0] - wall[0])) - 2.0) < 1e-10
+    assert abs(v[0, 1]) < 1e-12
+
+
+def _head_on(st, un, wet, rest_speed):
+    """Relative normal velocity after one contact, over the approach speed."""
+    # no field (v_t = 0): the pair is 1e-9 apart, so the approach speed at
+    # contact is un to 1e-10 relative; both relax by exp(-dt/St') over the step
+    xz = np.array([[3.0, 10.0], [3.0, 12.0 + 1e-9]])
+    v = np.array([[0.0, 0.5 * un], [0.0, -0.5 * un]])
+    vt = np.zeros((2, 2))
+    dt = 0.01
+    events, n_rest, *_ = _run(xz, v, vt, st, 1, dt=dt, wet=wet, rest_speed=rest_speed)
+    assert events == 1
+    return (v[1, 1] - v[0, 1]) / (un * math.exp(-dt / st)), n_rest
+
+
+def test_wet_restitution_follows_the_impact_stokes_number():
+    assert restitution(0.5, 10.0, False) == 1.0
+    assert restitution(0.5, math.inf, True) == 1.0
+    assert restitution(0.5, 10.0, True) == pytest.approx(math.exp(-WET_STOKES / 5.0), rel=1e-15)
+    # St_impact = 5 (St' 10, u_n 0.5): e = exp(-7) = 9e-4, and the rebound
+    # (4.6e-4 U0) is below the resting threshold: no rebound at all
+    e5, n_rest = _head_on(10.0, 0.5, True, REST)
+    assert e5 == 0.0 and n_rest == 1
+    e5_raw, _ = _head_on(10.0, 0.5, True, 0.0)
+    assert e5_raw == pytest.approx(math.exp(-7.0), rel=1e-6)
+    # St_impact = 1000 (St' 1000, u_n 1): e = exp(-0.035) = 0.966, nearly elastic
+    e1000, n_rest = _head_on(1000.0, 1.0, True, REST)
+    assert n_rest == 0
+    assert e1000 == pytest.approx(math.exp(-0.035), rel=1e-6)
+    elastic, _ = _head_on(1000.0, 1.0, False, REST)
+    assert elastic == pytest.approx(1.0, rel=1e-9)
+
+
+def test_event_cap_is_counted():
+    rng = np.random.default_rng(3)
+    p = SimParams(hydro="none", st=math.inf, n=60, seed=2)
+    xz = Simulation(p)._xz.copy()
+    v = 3.0 * rng.normal(size=(60, 2))
+    stats = np.zeros(3)
+    ev, rep, depth, _ = advance_contacts(xz, v, v.copy(), NO_WALL, 6.0, 80.0, math.inf, 1.0, 5,
+                                         False, 0.01, False, np.zeros((256, 2), np.int64), 0,
+                                         stats)
+    assert ev == 5 and stats[0] == 1.0
+
+
+def test_simulation_counts_resting_and_continues_bitwise_from_its_state():
+    p = SimParams(st=10.0, n=45, hydro="rpy", seed=1, dt=0.3, rest_speed=REST)
+    s = Simulation(p)
+    s.run(900.0)
+    assert s.n_rest_events > 0 and s.rest_energy_removed > 0.0
+    st = s.get_state()
+    a = Simulation.from_state(p, st)
+    b = Simulation.from_state(p, st)
+    b.profile = True
+    a.step(200)
+    b.step(200)
+    s.step(200)
+    for k, x in s.get_state().items():
+        assert np.array_equal(np.asarray(x), np.asarray(a.get_state()[k])), k
+        assert np.array_equal(np.asarray(x), np.asarray(b.get_state()[k])), k
+    assert s.min_gap() > -1e-9
+    # a state saved before resting existed still loads (no resting pairs)
+    old = {k: v for k, v in st.items()
+           if k not in ("rest", "n_event_cap_hits", "rest_energy_removed", "n_rest_events")}
+    c = Simulation.from_state(p, old)
+    assert c.n_resting == 0 and c.n_event_cap_hits == 0
