@@ -98,6 +98,7 @@ def analyze_file(path, n_last=None, window="triangular", n_segments=4):
         kymo = rf.kymograph[-n:]
         v_bar = rf.v_bar[-n:]
         dt_s = rf.dt_sample
+        contacts = rf.contact_diagnostics
     lz = float(params.box[2])
     # The V-bar series is already -<v_z> over the spheres, sampled every
     # dt_sample; as a (T, 1) array of "z velocities" -v_bar its mean is V-bar.
@@ -116,6 +117,7 @@ def analyze_file(path, n_last=None, window="triangular", n_segments=4):
         "alpha": float(res["alpha"]), "alpha_err": float(res["alpha_err"]),
         "fit_range_over_f0": [float(x) for x in res["fit_range_over_f0"]],
         "window": window, "note": "; ".join(notes), "params": params.to_dict(),
+        "contacts": contacts,
     }
 
 
@@ -163,4 +165,7 @@ def main(args):
     print(f"  alpha   = {_fmt(r['alpha'], '.3f')} +- {_fmt(r['alpha_err'], '.3f')}"
           f"   (fit over f/f0 = {_fmt(lo, '.3g')} .. {_fmt(hi, '.3g')}, "
           f"{r['n_last']} samples, f0 = {r['f0']:.4g} U0/a, window {r['window']})")
+    c = r["contacts"]
+    print(f"  contacts: event cap hit in {c['n_event_cap_hits']} steps, {c['n_rest_events']} "
+          f"came to rest, kinetic energy removed by resting {c['rest_energy_removed']:.4g} U0^2")
     return 0

@@ -20,7 +20,7 @@ HELP = "benchmarks: speed of the core, speed against accuracy"
 
 
 def add_arguments(p):
-    p.add_argument("what", nargs="?", choices=["core", "charts"], default=None,
+    p.add_argument("what", nargs="?", choices=["core", "charts", "collisions"], default=None,
                    help="core: speed of the simulation core; charts: speed-accuracy charts "
                         "(the default when --out is given)")
     p.add_argument("--out", help="directory for the charts (PNG + JSON)")
@@ -97,6 +97,11 @@ def main(args):
         raise CommandError("say what to benchmark: 'granviz bench core' or 'granviz bench --out DIR'")
     if what == "core":
         return _core(args)
+    if what == "collisions":  # granviz.bench_collisions: prints the table, writes JSON
+        from .bench_collisions import run
+        run(args.out or "assets/bench/collisions.json", quick=args.quick,
+            log=lambda *a: print(*a, file=sys.stderr, flush=True))
+        return 0
     if not args.out:
         raise CommandError("'granviz bench charts' needs --out DIR")
     try:

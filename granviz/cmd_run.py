@@ -8,7 +8,8 @@ from .cli import CommandError
 
 HELP = "run one simulation and write an HDF5 (H5MD) run file"
 
-_SIM_OPTIONS = ("preset", "st", "n", "box", "hydro", "wall", "seed", "dt")
+_SIM_OPTIONS = ("preset", "st", "n", "box", "hydro", "wall", "seed", "dt", "restitution",
+                "rest_speed")
 
 
 def _st(text):
@@ -35,6 +36,11 @@ def add_arguments(p):
     p.add_argument("--seed", type=int, help="seed of the random initial placement")
     p.add_argument("--dt", type=float,
                    help="time step in a/U0; must divide the sampling interval (default 0.05)")
+    p.add_argument("--restitution", choices=("elastic", "wet"),
+                   help="contact rule at St' > 0: elastic (the paper's, default) or wet, "
+                        "e = exp(-35 / (St' u_n))")
+    p.add_argument("--rest-speed", type=float, metavar="U",
+                   help="resting threshold in U0 (0 is off; default SimParams.rest_speed)")
     p.add_argument("--t-end", type=float, metavar="T",
                    help="end time in a/U0 (with --resume: default the file's)")
     p.add_argument("--out", metavar="FILE.h5", help="run file to write")
@@ -55,7 +61,8 @@ def add_arguments(p):
 def _params(args):
     from sim import SimParams
     over = {"st": args.st, "n": args.n, "hydro": args.hydro, "wall": args.wall,
-            "seed": args.seed, "dt": args.dt,
+            "seed": args.seed, "dt": args.dt, "restitution": args.restitution,
+            "rest_speed": args.rest_speed,
             "box": None if args.box is None else tuple(args.box)}
     over = {k: v for k, v in over.items() if v is not None}
     try:

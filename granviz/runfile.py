@@ -128,6 +128,13 @@ def _from_attr(v):
     return v
 
 
+#: SimParams fields newer than some run files: missing ones take their defaults
+_LATER_FIELDS = ("restitution", "rest_speed")
+#: /granviz attributes from Simulation: steps that hit the event cap, kinetic
+#: energy removed by resting contacts (per sphere mass, U0^2), contacts that rested
+CONTACT_DIAGNOSTICS = ("n_event_cap_hits", "rest_energy_removed", "n_rest_events")
+
+
 def _write_state(group, state):
     """Write a (possibly nested) dict of arrays and scalars into ``group``.
 
@@ -502,6 +509,9 @@ class RunWriter:
         g.attrs["n_frames"] = self.n_frames
         c = self._commit
         if state is not None:
+            for key in CONTACT_DIAGNOSTICS:  # also readable without the checkpoint
+                if key in state:
+                    g.attrs[key] = state[key]
             slot = 1 if c["slot"] == 0 else 0
             _write_state(g["checkpoint"].require_group(str(slot)), state)
             c.update({"slot": slot, "ck_n_samples": self.n_samples,
@@ -643,6 +653,8 @@ class RunFile:
         attrs = self._f["parameters"].attrs
         d = {}
         for fl in fields(SimParams):
+            if fl.name not in attrs and fl.name in _LATER_FIELDS:
+                continue  # a file written before the field existed: its default
             if fl.name not in attrs:
                 raise RunFileError(f"{self.path}: /parameters lacks SimParams field {fl.name!r}")
             d[fl.name] = _from_attr(attrs[fl.name])
@@ -766,6 +778,12 @@ class RunFile:
         if "particles/wall/position" in self._f:
             return self._f["particles/wall/position"][()]
         return np.zeros((0, 3))
+
+    @property
+    def contact_diagnostics(self):
+        """{name: value} of :data:`CONTACT_DIAGNOSTICS` at the last flush (0 if not stored)."""
+        g = self._f["granviz"].attrs
+        return {k: _from_attr(g[k]) if k in g else 0 for k in CONTACT_DIAGNOSTICS}
 
     @property
     def checkpoint(self):
