@@ -25,8 +25,8 @@ import numpy as np
 WINDOW = 300.0
 
 
-def rows(quick=False):
-    """(name, SimParams, t_end) of the benchmark rows."""
+def rows(quick=False, rest_speed=None):
+    """(name, SimParams, t_end) of the benchmark rows (``rest_speed``: SimParams' own if None)."""
     from sim import SimParams
 
     scale = 0.25 if quick else 1.0
@@ -38,6 +38,8 @@ def rows(quick=False):
     ]
     for label in "abcde":
         out.append((f"run ({label})", SimParams.preset(label, seed=0), 3000.0))
+    if rest_speed is not None:
+        out = [(n, p.replace(rest_speed=rest_speed), t) for n, p, t in out]
     return [(n, p, max(WINDOW, math.ceil(scale * t / WINDOW) * WINDOW)) for n, p, t in out]
 
 
@@ -110,18 +112,20 @@ def event_search_scaling(ns=(480, 960, 1920, 3840), repeats=5):
     return out
 
 
-def run(out=None, quick=False, log=print):
+def run(out=None, quick=False, log=print, rest_speed=None):
     """Time every row, print the table, write JSON to ``out`` (if given)."""
     res = {"window": WINDOW, "rows": []}
-    for name, p, t_end in rows(quick):
+    for name, p, t_end in rows(quick, rest_speed):
         log(f"{name}: to t = {t_end:g} ...")
         r = time_row(p, t_end)
         r.update({"name": name, "params": p.to_dict()})
         res["rows"].append(r)
     log("event search: cell list against all pairs ...")
     res["event_search"] = event_search_scaling(ns=(480, 960) if quick else (480, 960, 1920, 3840))
-    print(f"granviz bench collisions: wall (CPU) seconds per {WINDOW:g} a/U0, one core; "
-          "'first' is the first window, 'max' the slowest")
+    rs = res["rows"][0]["params"]["rest_speed"]
+    print(f"granviz bench collisions: wall seconds per {WINDOW:g} a/U0, one core, rest_speed "
+          f"{rs:g}; 'first' is the first window, 'max' the slowest; ratio max/first (and the "
+          "same in CPU seconds)")
     print(f"{'row':28s} {'first s':>8s} {'max s':>8s} {'ratio':>6s} {'(cpu)':>6s} "
           f"{'coll/t':>8s} {'max':>8s} {'rest/t':>7s} {'caps':>5s} {'min gap':>9s}")
     for r in res["rows"]:

@@ -32,6 +32,8 @@ def add_arguments(p):
                    help="also measure V-bar of run (b) against dt (takes minutes)")
     p.add_argument("--no-compile", action="store_true", help="skip the compile-time subprocesses")
     p.add_argument("--quick", action="store_true", help="fewer repeats and shorter runs")
+    p.add_argument("--rest-speed", type=float, default=None,
+                   help="bench collisions: resting threshold of the rows (default SimParams')")
 
 
 def _core(args):
@@ -100,7 +102,7 @@ def main(args):
     if what == "collisions":  # granviz.bench_collisions: prints the table, writes JSON
         from .bench_collisions import run
         run(args.out or "assets/bench/collisions.json", quick=args.quick,
-            log=lambda *a: print(*a, file=sys.stderr, flush=True))
+            log=lambda *a: print(*a, file=sys.stderr, flush=True), rest_speed=args.rest_speed)
         return 0
     if not args.out:
         raise CommandError("'granviz bench charts' needs --out DIR")

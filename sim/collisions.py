@@ -1,18 +1,30 @@
-"""Elastic hard-core collisions, resolved at the moment of contact.
+"""Hard-core contacts, resolved at the moment of contact.
 
 DESIGN.md, "The model", item 3. Within one time step every sphere follows
-its exact relaxation trajectory (:mod:`sim.integrate`) with v_t held; an
+its exact relaxation trajectory (:mod:`sim.integrate`, whose weights
+:func:`sim.integrate.relax_factors` are used here) with v_t held; an
 event-driven sweep finds the earliest contact of any pair (periodic images
 and fixed wall spheres included), advances every sphere to that moment,
-resolves the contact, and repeats until the step is used up.
+resolves the contact, and repeats until the step is used up. Candidate
+pairs come from a cell list along z (:func:`sim.cell.z_cells`) and are
+visited in the order of an all-pairs scan, so the events are bitwise those
+of the all-pairs sweep.
 
 Contact rules (equal masses, centre distance 2 at contact, n the unit
-vector between the centres):
+vector between the centres, u_n the approach speed):
 
-- St' > 0 (inertia): elastic; the normal velocity components of the two
-  spheres are exchanged, v_i' = v_i - (w.n) n, v_j' = v_j + (w.n) n with
-  w = v_i - v_j. Against a fixed wall sphere: v_i' = v_i - 2 (v_i.n) n.
-  Kinetic energy and momentum are conserved to round-off.
+- St' > 0 (inertia): a normal impulse with restitution e, the normal
+  relative velocity -u_n becomes e u_n: v_i' = v_i - (1 + e)/2 (w.n) n,
+  v_j' = v_j + (1 + e)/2 (w.n) n with w = v_i - v_j; against a fixed wall
+  sphere v_i' = v_i - (1 + e) (v_i.n) n. Elastic (e = 1, the paper's rule:
+  kinetic energy and momentum conserved to round-off) or wet, e =
+  exp(-35 / St_impact), St_impact = St' u_n (:func:`restitution`).
+- Resting (finite St' > 0, ``rest_speed`` > 0): a contact whose rebound
+  e u_n would be slower than ``rest_speed``, or a pair's second contact
+  within one step, joins the resting pairs instead. Their normal relative
+  velocities are held by projected Gauss-Seidel (:func:`_hold_resting`) on
+  v and on v_t, so the exact relaxation keeps them; the event search skips
+  them, and a pair that no longer touches (gap > REST_GAP) is let go.
 - St' = 0 (no inertia, v = v_t): a contact constraint removes the
   approaching normal relative velocity (both spheres take the mean normal
   velocity; against the wall the normal component is removed).

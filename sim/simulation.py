@@ -31,7 +31,14 @@ from .hydro import HydroModel
 from .linalg import HydroError, check_info
 from .params import SimParams
 from .placement import find_overlap, random_placement, wall_positions
-from .stepper import ERR_MOBILITY, HYDRO_NONE, HYDRO_RPY, HYDRO_SD, run_sampled, run_steps
+from .stepper import (
+    ERR_MOBILITY,
+    HYDRO_NONE,
+    HYDRO_RPY,
+    HYDRO_SD,
+    run_sampled,
+    run_steps,
+)
 
 STATE_VERSION = 1
 

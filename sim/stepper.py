@@ -18,7 +18,6 @@ the interpreter's switch interval (5 ms) for another thread.
 
 import math
 
-import numpy as np
 from numba import njit
 
 from .cell import max_displacement

@@ -128,12 +128,13 @@ def _random_configuration(rng, n, box, wall):
     from sim.placement import random_placement, wall_positions
     w = wall_positions(box) if wall else np.zeros((0, 2))
     xz = random_placement(n, box, int(rng.integers(1 << 30)), wall=w)
-    # crowd a few spheres against the periodic z boundary
-    k = min(4, n)
-    xz[:k, 1] = np.mod(rng.uniform(-1.5, 1.5, k), box[2])
+    # a pair straddling the periodic z boundary, 0.6 apart
+    trial = xz.copy()
+    x0 = rng.uniform(2.5, 5.5)
+    trial[0], trial[1] = (x0, box[2] - 1.3), (x0 + rng.uniform(-0.5, 0.5), 1.3)
     from sim.placement import find_overlap
-    if find_overlap(np.vstack([xz, w]), box[0], box[2]) is not None:
-        return None
+    if find_overlap(np.vstack([trial, w]), box[0], box[2]) is None:
+        xz = trial
     return xz, w
 
 
@@ -143,23 +144,22 @@ def test_cell_list_sweep_finds_the_events_of_the_all_pairs_sweep(wall):
     rng = np.random.default_rng(12)
     box = (6.0, 2.0, 80.0)
     found = 0
-    tried = 0
-    while tried < 60:
-        c = _random_configuration(rng, int(rng.integers(5, 26)), box, wall)
-        if c is None:
-            continue
-        xz, w = c
-        tried += 1
+    across = 0
+    for _ in range(60):
+        xz, w = _random_configuration(rng, int(rng.integers(5, 40)), box, wall)
         n = len(xz)
         v = rng.normal(scale=float(rng.choice([0.3, 1.0, 3.0])), size=(n, 2))
         vt = rng.normal(scale=0.3, size=(n, 2)) + [0.0, -1.0]
+        v[0, 1], v[1, 1] = 2.5, -2.5  # the straddling pair approaches
         for st, t_max in ((10.0, 0.3), (math.inf, 0.5), (0.0, 0.3), (0.5, 0.3)):
             a = earliest_event(xz, v, vt, w, box[0], box[2], st, t_max, cells=True)
             b = earliest_event(xz, v, vt, w, box[0], box[2], st, t_max, cells=False)
             assert a == b  # same time, pair and flag: bitwise
             found += a[1] >= 0
-    # the configurations do collide, across the z boundary and the x images too
-    assert found > 40
+            if a[1] >= 0 and a[2] >= 0:
+                across += abs(xz[a[1], 1] - xz[a[2], 1]) > 0.5 * box[2]
+    # the configurations do collide, and some events cross the z boundary
+    assert found > 100 and across > 0
 
 
 def test_cell_list_contact_projection_equals_all_pairs():
