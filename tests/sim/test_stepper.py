@@ -20,6 +20,8 @@ CASES = [
     dict(hydro="sd", st=float("inf")),
     dict(hydro="sd", hydro_every=2, hydro_move=0.05),
     dict(hydro="sd", st=1.0, dt=0.3, r_lub=8.0),
+    dict(hydro="sd", st=1.0, rest_speed=0.01, wall=True),
+    dict(hydro="sd", restitution="wet", rest_speed=0.01),
 ]
 
 
