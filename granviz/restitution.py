@@ -20,8 +20,18 @@ RULES = ("elastic", "wet")
 RUNS = ("b", "c")
 
 
-def plan(out_dir, runs=RUNS, seeds=3, hydro="sd", rules=RULES):
-    """RunSpecs of every run x rule x seed, files ``<run>_<rule>_seed<k>.h5`` in out_dir."""
+#: resting threshold of the wet runs, U0: without resting the wet rule's
+#: near-zero rebounds chatter (run (b), seed 0: 665 steps at the event cap
+#: by t = 400, 8 minutes of wall time)
+WET_REST_SPEED = 0.01
+
+
+def plan(out_dir, runs=RUNS, seeds=3, hydro="sd", rules=RULES, wet_rest_speed=WET_REST_SPEED):
+    """RunSpecs of every run x rule x seed, files ``<run>_<rule>_seed<k>.h5`` in out_dir.
+
+    The elastic runs are the paper's (no resting); the wet runs rest at
+    ``wet_rest_speed``.
+    """
     from sim import SimParams
 
     from .reproduce import RunSpec
@@ -32,7 +42,8 @@ def plan(out_dir, runs=RUNS, seeds=3, hydro="sd", rules=RULES):
     for label in runs:
         for rule in rules:
             for seed in range(int(seeds)):
-                p = SimParams.preset(label, seed=seed, hydro=hydro, restitution=rule)
+                p = SimParams.preset(label, seed=seed, hydro=hydro, restitution=rule,
+                                     rest_speed=wet_rest_speed if rule == "wet" else 0.0)
                 path = os.path.join(os.fspath(out_dir), f"{label}_{rule}_{hydro}_seed{seed}.h5")
                 specs.append(RunSpec(f"{label}_{rule}", seed, p, path))
     return specs
@@ -85,7 +96,8 @@ def records(analyses, runs=RUNS, seeds=None):
             "verdict": ("the wet rule moves " + " and ".join(moved) + " beyond 2 errors")
                        if moved else "the wet rule changes neither beyond 2 errors",
             "notes": "elastic is the paper's rule; wet (Legendre et al. 2006, Gondret et al. "
-                     "2002) is not in the paper",
+                     f"2002) is not in the paper, and its runs rest at rest_speed = "
+                     f"{WET_REST_SPEED:g} U0",
         })
     return out
 
