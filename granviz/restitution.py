@@ -21,8 +21,7 @@ RUNS = ("b", "c")
 
 
 #: resting threshold of the wet runs, U0: without resting the wet rule's
-#: near-zero rebounds chatter (run (b), seed 0: 665 steps at the event cap
-#: by t = 400, 8 minutes of wall time)
+#: near-zero rebounds chatter into the event cap (assets/restitution.md)
 WET_REST_SPEED = 0.01
 
 

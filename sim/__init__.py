@@ -10,7 +10,7 @@ Modules, one idea each: ``params`` (validated parameters), ``cell``
 (Jeffrey & Onishi 1984 functions), ``resistance`` (Stokesian-dynamics
 lubrication assembly, Brady & Bossis 1988), ``linalg`` (Cholesky solves),
 ``hydro`` (terminal velocities), ``integrate`` (exact relaxation update),
-``collisions`` (event-driven elastic contacts), ``placement`` (initial
+``collisions`` (event-driven contacts, cell list along z), ``placement`` (initial
 state), ``simulation`` (the loop).
 """
 

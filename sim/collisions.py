@@ -1,6 +1,6 @@
 """Hard-core contacts, resolved at the moment of contact.
 
-DESIGN.md, "The model", item 3. Within one time step every sphere follows
+Within one time step every sphere follows
 its exact relaxation trajectory (:mod:`sim.integrate`, whose weights
 :func:`sim.integrate.relax_factors` are used here) with v_t held; an
 event-driven sweep finds the earliest contact of any pair (periodic images
