@@ -11,7 +11,7 @@ Modules, one idea each: ``params`` (validated parameters), ``cell``
 lubrication assembly, Brady & Bossis 1988), ``linalg`` (Cholesky solves),
 ``hydro`` (terminal velocities), ``pipe`` (the O(N) path of long narrow
 pipes), ``integrate`` (exact relaxation update),
-``collisions`` (event-driven elastic contacts), ``placement`` (initial
+``collisions`` (event-driven contacts, cell list along z), ``placement`` (initial
 state), ``simulation`` (the loop).
 """
 

@@ -1,6 +1,6 @@
 """Relaxation of particle velocities towards their terminal velocities.
 
-DESIGN.md, "The model", item 2:  St' dv/dt = v_t - v,  dx/dt = v, with the
+The relaxation of Ichiki (1995), sec. 2:  St' dv/dt = v_t - v,  dx/dt = v, with the
 terminal velocity v_t held over a step. Its exact solution over a time tau,
 
     v(tau) = v_t + (v - v_t) exp(-tau/St')
@@ -40,7 +40,7 @@ def relax_factors(tau, st):
 def relax_exact(x, v, vt, tau, st):
     """Exact update of (x, v) over tau (arrays of any equal shape), in place.
 
-    Equation: DESIGN.md item 2 (exact solution of St' dv/dt = v_t - v).
+    Equation: the module docstring's exact solution of St' dv/dt = v_t - v.
     For St' = 0, v is set to v_t and x moves with it.
     """
     xf = x.ravel()

@@ -1,6 +1,6 @@
 """Simulation parameters, validated on construction.
 
-Units (DESIGN.md): length in sphere radius a, velocity in the single-sphere
+Units (Ichiki 1995; the README's "The model"): length in sphere radius a, velocity in the single-sphere
 settling velocity U0, time in a/U0.
 """
 
@@ -10,6 +10,7 @@ import math
 from dataclasses import dataclass, fields, replace
 
 HYDRO_LEVELS = ("none", "rpy", "sd")
+RESTITUTION_RULES = ("elastic", "wet")
 
 #: Paper runs of Ichiki (1995), Table I: (St', N). All in a 6 x 2 x 80 cell.
 PRESETS = {
@@ -58,7 +59,7 @@ class SimParams:
         Cell sides (Lx, Ly, Lz) in units of a, each >= 2. Periodic in all
         three directions; Ly = 2 makes each sphere touch its own y-images.
     hydro : {"none", "rpy", "sd"}
-        Hydrodynamic level (DESIGN.md, "The model", item 1).
+        Hydrodynamic level (:mod:`sim.hydro`).
     wall : bool
         Add a column of fixed touching spheres along z at x = 0.
     seed : int
@@ -66,8 +67,7 @@ class SimParams:
     dt : float
         Time step in a/U0 (> 0). The default 0.1 divides the 0.3 sampling
         interval and changes V-bar by less than 1 % when halved in every
-        paper run (measured by ``granviz.bench_core.dt_convergence_paired``:
-        run (a) 0.44 +- 0.25 %, runs (b)-(d) below 0.01 %).
+        paper run (measured; figures in the README, "Speed").
     r_lub : float
         Centre distance below which lubrication corrections enter (``sd``),
         in units of a; >= 2.
@@ -86,6 +86,20 @@ class SimParams:
     hydro_method : {"auto", "dense", "pipe"}
         Dense matrices, the O(N) pipe path (:mod:`sim.pipe`), or whichever
         is measured faster for this cell and N (:func:`sim.hydro.choose_method`).
+    restitution : {"elastic", "wet"}
+        Contact rule at St' > 0: "elastic" (the paper's) or "wet", the
+        restitution e = exp(-35 / St_impact) of a sphere in a viscous
+        fluid with St_impact = St' u_n (:func:`sim.collisions.restitution`).
+    rest_speed : float
+        Resting threshold, U0 (>= 0; 0 is off, the paper's pure rule). At
+        finite St' > 0 a contact whose rebound speed e u_n would fall below
+        it, or the second contact of a pair within one step, rests: its
+        normal relative velocity is held at zero while the pair is pressed
+        together, and released as soon as the motion would separate it
+        (:mod:`sim.collisions`). Off by default: in clusters of tens of
+        spheres the resting projection (projected Gauss-Seidel) does not yet
+        converge, and resting pairs it leaves approaching chatter into the
+        event cap; 0.01 holds pairs and small clusters (tested).
     """
 
     st: float = 10.0
@@ -102,6 +116,8 @@ class SimParams:
     hydro_move: float = 0.0
     gap_min: float = 1e-6
     hydro_method: str = "auto"
+    restitution: str = "elastic"
+    rest_speed: float = 0.0
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen)
@@ -168,6 +184,13 @@ class SimParams:
         if self.hydro_method not in ("auto", "dense", "pipe"):
             raise ValueError(f"SimParams.hydro_method must be 'auto', 'dense' or 'pipe', "
                              f"got {self.hydro_method!r}")
+        if not isinstance(self.restitution, str) or self.restitution not in RESTITUTION_RULES:
+            raise ValueError(f"SimParams.restitution must be one of {RESTITUTION_RULES}, "
+                             f"got {self.restitution!r}")
+        rs = _real("rest_speed", self.rest_speed)
+        if rs < 0:
+            raise ValueError(f"SimParams.rest_speed must be >= 0 (0 is off), got {self.rest_speed!r}")
+        set_("rest_speed", rs)
 
     @classmethod
     def preset(cls, name, **overrides):
@@ -190,7 +213,10 @@ class SimParams:
 
     @classmethod
     def from_dict(cls, d):
-        """Inverse of :meth:`to_dict`; unknown keys are an error."""
+        """Inverse of :meth:`to_dict`; unknown keys are an error, missing ones take defaults
+
+        (so that parameters stored before a field existed still load).
+        """
         names = {f.name for f in fields(cls)}
         extra = set(d) - names
         if extra:

@@ -23,10 +23,12 @@ HELP = "benchmarks: speed of the core, speed against accuracy"
 
 
 def add_arguments(p):
-    p.add_argument("what", nargs="?", choices=["core", "charts", "pipe"], default=None,
+    p.add_argument("what", nargs="?", choices=["core", "charts", "pipe", "collisions"],
+                   default=None,
                    help="core: speed of the simulation core; charts: speed-accuracy charts "
                         "(the default when --out is given); pipe: long pipes, pipe path "
-                        "against dense (--out defaults to assets/bench)")
+                        "against dense (--out defaults to assets/bench); collisions: wall "
+                        "time, collisions and resting contacts per a/U0 of dense runs")
     p.add_argument("--out", help="directory for the charts (PNG + JSON)")
     p.add_argument("--json", action="store_true", help="print the core figures as JSON")
     p.add_argument("--repeats", type=int, default=5, help="repeats for medians (default 5)")
@@ -36,6 +38,8 @@ def add_arguments(p):
                    help="also measure V-bar of run (b) against dt (takes minutes)")
     p.add_argument("--no-compile", action="store_true", help="skip the compile-time subprocesses")
     p.add_argument("--quick", action="store_true", help="fewer repeats and shorter runs")
+    p.add_argument("--rest-speed", type=float, default=None,
+                   help="bench collisions: resting threshold of the rows (default SimParams')")
 
 
 def _core(args):
@@ -104,6 +108,11 @@ def main(args):
     if what == "pipe":
         from granviz.bench.pipe import main_pipe
         return main_pipe(args)
+    if what == "collisions":  # granviz.bench.collisions: prints the table, writes JSON
+        from granviz.bench.collisions import run
+        run(args.out or "assets/bench/collisions.json", quick=args.quick,
+            log=lambda *a: print(*a, file=sys.stderr, flush=True), rest_speed=args.rest_speed)
+        return 0
     if not args.out:
         raise CommandError("'granviz bench charts' needs --out DIR")
     try:
