@@ -318,16 +318,16 @@ class SimWorker:
         self._add_samples(self._sim.current_sample(), first=self._i)
 
     def _add_samples(self, res, first):
-        """Queue samples ``first, first + 1, ...`` from a ``step_sampled`` result."""
-        k = len(res["step"])
+        """Queue samples ``first, first + 1, ...`` of a :class:`sim.SampleBatch`."""
+        k = len(res)
         if k == 0:
             return
-        pos, vel = res["positions"], res["velocities"]
+        pos, vel = res.positions, res.velocities
         fr = frame_rows_of(first, k, self._plan)
         # copies, not views: a view keeps the chunk's whole (k, N, 3) position
         # and velocity arrays alive for as long as the job waits for the recorder
-        self._pending.append((first, res["step"], pos[:, :, 2].copy(), vel[:, :, 2].copy(),
-                              res["n_collisions"], pos[fr], vel[fr]))
+        self._pending.append((first, res.step, pos[:, :, 2].copy(), vel[:, :, 2].copy(),
+                              res.n_collisions, pos[fr], vel[fr]))
 
     @staticmethod
     def _rows(pending, plan, lz):
@@ -487,7 +487,7 @@ class SimWorker:
                 part = getattr(exc, "samples", None)
                 if part is not None:
                     self._add_samples(part, first=self._i + 1)
-                    self._i += len(part["step"])
+                    self._i += len(part)
                 self._status, self._message = "error", f"simulation failed: {exc!r}"
                 self._sim = None
                 self._publish(force_snapshot=True)

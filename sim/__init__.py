@@ -19,7 +19,7 @@ import importlib
 
 from .params import HYDRO_LEVELS, PRESETS, SimParams
 
-__all__ = ["HYDRO_LEVELS", "PRESETS", "SimParams", "Simulation", "hydro"]
+__all__ = ["HYDRO_LEVELS", "PRESETS", "SimParams", "Simulation", "SampleBatch", "hydro"]
 
 _SUBMODULES = {"hydro", "ewald", "mobility", "lubrication", "resistance", "linalg",
                "integrate", "collisions", "placement", "cell", "simulation", "pipe"}
@@ -30,6 +30,9 @@ def __getattr__(name):
     if name == "Simulation":
         from .simulation import Simulation
         return Simulation
+    if name == "SampleBatch":
+        from .simulation import SampleBatch
+        return SampleBatch
     if name in _SUBMODULES:
         return importlib.import_module(f".{name}", __name__)
     raise AttributeError(f"module 'sim' has no attribute {name!r}")

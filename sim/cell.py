@@ -24,21 +24,17 @@ def minimum_image(d, length):
     return d - length * np.rint(d / length)  # rint: round half to even, as np.round
 
 
-@njit(cache=True, nogil=True)
-def wrap_positions(xz, lx, lz):
-    """Wrap in-plane positions (N, 2) = (x, z) into the cell, in place."""
-    for i in range(xz.shape[0]):
-        xz[i, 0] = wrap(xz[i, 0], lx)
-        xz[i, 1] = wrap(xz[i, 1], lz)
-    return xz
+@njit(cache=True, inline="always")
+def minimum_image_inv(d, length, inv_length):
+    """:func:`minimum_image` with the reciprocal of the length given (a hot loop
+    multiplies instead of dividing; the rounding can differ in the last bit)."""
+    return d - length * np.rint(d * inv_length)
 
 
-def wrap_array(positions, box):
-    """Wrap (N, 3) positions into the cell (numpy, outside the hot loop)."""
-    box = np.asarray(box, dtype=float)
-    out = np.mod(positions, box)
-    out[out >= box] -= np.broadcast_to(box, out.shape)[out >= box]
-    return out
+def minimum_image_array(d, lengths):
+    """:func:`minimum_image` of a numpy array, ``lengths`` broadcast over its last axis."""
+    lengths = np.asarray(lengths, dtype=float)
+    return d - lengths * np.rint(d / lengths)
 
 
 @njit(cache=True, nogil=True)

@@ -54,6 +54,8 @@ from functools import lru_cache
 import numpy as np
 from numba import njit
 
+from .cell import minimum_image, minimum_image_array
+
 __all__ = [
     "ewald_parameters",
     "periodic_pair_tensors",
@@ -410,8 +412,7 @@ def _assemble(pos, box, xi, rc, kidx, kten, self_t):
     for i in range(n):
         for j in range(i + 1, n):
             for c in range(3):
-                s = pos[i, c] - pos[j, c]
-                d[q, c] = s - box[c] * np.rint(s / box[c])
+                d[q, c] = minimum_image(pos[i, c] - pos[j, c], box[c])
             q += 1
     pt = _pair_kernel(d, box, xi, rc, kidx, kten, True, 0)
     mob = np.zeros((3 * n, 3 * n))
@@ -688,7 +689,7 @@ def _setup(box, tol, xi):
 
 
 def _wrap_min_image(d, box):
-    return d - box * np.rint(d / box)
+    return minimum_image_array(d, box)
 
 
 # --------------------------------------------------------------------------

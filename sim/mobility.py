@@ -31,7 +31,7 @@ import numpy as np
 from numba import njit
 
 from . import ewald
-from .cell import minimum_image
+from .cell import minimum_image, minimum_image_inv
 
 
 @njit(cache=True, inline="always")
@@ -212,8 +212,8 @@ def rpy_settling_velocity(xz, table, hx, hz, lx, lz, szz, out):
         for j in range(i + 1, n):
             dx = xi - xz[j, 0]
             dz = zi - xz[j, 1]
-            dx -= lx * np.rint(dx * ilx)
-            dz -= lz * np.rint(dz * ilz)
+            dx = minimum_image_inv(dx, lx, ilx)
+            dz = minimum_image_inv(dz, lz, ilz)
             sgn = 1.0 if (dx < 0.0) == (dz < 0.0) else -1.0
             ux = abs(dx) * ihx
             uz = abs(dz) * ihz

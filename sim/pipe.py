@@ -88,7 +88,7 @@ import numpy as np
 from numba import njit
 
 from . import ewald
-from .cell import minimum_image
+from .cell import minimum_image, minimum_image_array
 from .linalg import HydroError
 from .lubrication import lub_correction, self_image_correction
 from .mobility import pair_block
@@ -127,7 +127,7 @@ def mean_mode(dz, box):
     lx, ly, lz = (float(b) for b in box)
     c = 6.0 * math.pi / (lx * ly)
     z = np.abs(np.asarray(dz, dtype=float))
-    z = np.abs(z - lz * np.rint(z / lz))
+    z = np.abs(minimum_image_array(z, lz))
     h = np.where(z < 2.0, 2.0 / 3.0 + z * z / 2.0 - z ** 3 / 12.0, z)
     return c * (z * z / (2.0 * lz) + 1.0 / (3.0 * lz) + lz / 12.0 - h / 2.0)
 

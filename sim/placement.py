@@ -12,6 +12,8 @@ import time
 
 import numpy as np
 
+from .cell import minimum_image_array
+
 
 HEX_PACKING = math.pi / (2.0 * math.sqrt(3.0))
 
@@ -28,9 +30,7 @@ def wall_positions(box):
 
 def _min_dist2(cand, placed, lx, lz):
     """Squared minimum-image distances of candidates (K, 2) to placed (P, 2)."""
-    d = cand[:, None, :] - placed[None, :, :]
-    d[..., 0] -= lx * np.round(d[..., 0] / lx)
-    d[..., 1] -= lz * np.round(d[..., 1] / lz)
+    d = minimum_image_array(cand[:, None, :] - placed[None, :, :], (lx, lz))
     return np.min(np.einsum("kpc,kpc->kp", d, d), axis=1)
 
 
@@ -111,9 +111,7 @@ def find_overlap(xz, lx, lz, tol=1e-9):
     """
     xz = np.asarray(xz, dtype=float)
     for i in range(len(xz) - 1):
-        d = xz[i + 1:] - xz[i]
-        d[:, 0] -= lx * np.round(d[:, 0] / lx)
-        d[:, 1] -= lz * np.round(d[:, 1] / lz)
+        d = minimum_image_array(xz[i + 1:] - xz[i], (lx, lz))
         r = np.hypot(d[:, 0], d[:, 1])
         bad = np.flatnonzero(r < 2.0 - tol)
         if len(bad):

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -41,6 +42,31 @@ from .stepper import (
 )
 
 STATE_VERSION = 1
+
+
+@dataclass(frozen=True)
+class SampleBatch:
+    """The states after ``k`` consecutive samples (:meth:`Simulation.step_sampled`).
+
+    Attributes
+    ----------
+    step : (k,) int64 array
+        Step count at each sample.
+    positions : (k, N, 3) float array
+        Centres at each sample, a (as :attr:`Simulation.positions`).
+    velocities : (k, N, 3) float array
+        Velocities at each sample, U0.
+    n_collisions : (k,) int64 array
+        Contact events since t = 0 at each sample.
+    """
+
+    step: np.ndarray
+    positions: np.ndarray
+    velocities: np.ndarray
+    n_collisions: np.ndarray
+
+    def __len__(self):
+        return len(self.step)
 
 
 class Simulation:
@@ -328,17 +354,14 @@ class Simulation:
 
         Returns
         -------
-        dict
-            "step" (k,) int64: step count at each sample; "positions",
-            "velocities" (k, N, 3) float: as :attr:`positions` (a) and
-            :attr:`velocities` (U0) at each sample; "n_collisions" (k,)
-            int64: the running contact count. k = ``n_samples``.
+        SampleBatch
+            The ``k = n_samples`` states.
 
         Raises
         ------
         sim.linalg.HydroError
             As :meth:`step`; the samples taken before the failure are in
-            the exception's ``samples`` attribute (same dict, k smaller).
+            the exception's ``samples`` attribute (a SampleBatch, k smaller).
         """
         n_samples, every = int(n_samples), int(every)
         if n_samples < 1 or every < 1:
@@ -370,24 +393,24 @@ class Simulation:
                     k = int(out[6])
                 self._raise_kernel_error(out)
         except HydroError as exc:
-            exc.samples = self._samples_dict(k, every, step0, ncoll0, xz, v, ev)
+            exc.samples = self._sample_batch(k, every, step0, ncoll0, xz, v, ev)
             raise
-        return self._samples_dict(k, every, step0, ncoll0, xz, v, ev)
+        return self._sample_batch(k, every, step0, ncoll0, xz, v, ev)
 
     def current_sample(self):
         """The present state as a one-row :meth:`step_sampled` result."""
-        return {"step": np.array([self.step_count], dtype=np.int64),
-                "positions": self.positions[None], "velocities": self.velocities[None],
-                "n_collisions": np.array([self.n_collisions], dtype=np.int64)}
+        return SampleBatch(step=np.array([self.step_count], dtype=np.int64),
+                           positions=self.positions[None], velocities=self.velocities[None],
+                           n_collisions=np.array([self.n_collisions], dtype=np.int64))
 
     @staticmethod
-    def _samples_dict(k, every, step0, ncoll0, xz, v, ev):
+    def _sample_batch(k, every, step0, ncoll0, xz, v, ev):
         pos = np.zeros((k, xz.shape[1], 3))
         vel = np.zeros((k, xz.shape[1], 3))
         pos[:, :, 0], pos[:, :, 2] = xz[:k, :, 0], xz[:k, :, 1]
         vel[:, :, 0], vel[:, :, 2] = v[:k, :, 0], v[:k, :, 1]
-        return {"step": step0 + every * np.arange(1, k + 1, dtype=np.int64),
-                "positions": pos, "velocities": vel, "n_collisions": ncoll0 + ev[:k]}
+        return SampleBatch(step=step0 + every * np.arange(1, k + 1, dtype=np.int64),
+                           positions=pos, velocities=vel, n_collisions=ncoll0 + ev[:k])
 
     def _step_profiled(self, n):
         """:meth:`step` part by part from Python, with timings."""

@@ -273,8 +273,8 @@ def _long_run(params, t_skip, n_samples):
     t0 = time.perf_counter()
     res = s.step_sampled(n_samples, grid.plan(params.dt).sample_every)
     wall = time.perf_counter() - t0
-    z = res["positions"][:, :, 2]
-    vz = res["velocities"][:, :, 2]
+    z = res.positions[:, :, 2]
+    vz = res.velocities[:, :, 2]
     lz = params.box[2]
     return slab_density(z, lz, n_slabs=grid.n_slabs, rule=grid.slab_rule), z, vz, wall
 

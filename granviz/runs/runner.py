@@ -234,9 +234,9 @@ def run_to_file(params, t_end, out, *, grid=None, position_every=None, sample_dt
     lz = float(params.box[2])
 
     def sample_batch(res, writer, i0):
-        """Write samples i0 + 1 ... of a ``step_sampled`` result."""
-        pos, vel = res["positions"], res["velocities"]
-        rows = sample_rows(pos[:, :, 2], vel[:, :, 2], res["step"], res["n_collisions"],
+        """Write samples i0 + 1 ... of a :class:`sim.SampleBatch`."""
+        pos, vel = res.positions, res.velocities
+        rows = sample_rows(pos[:, :, 2], vel[:, :, 2], res.step, res.n_collisions,
                            i0 + 1, grid, plan, lz, pos, vel)
         writer.add_rows(rows)
 

@@ -287,9 +287,10 @@ def sample_rows(z, vz, step, n_collisions, first, grid, plan, lz, positions=None
     Notes
     -----
     The density rules treat samples independently, so a batch gives the
-    rows one call per sample would, bitwise. V-bar is ``-np.mean`` of each
-    row on its own: a reduction along the axis of a strided array may add
-    in another order and differ in the last bits.
+    rows one call per sample would, bitwise. V-bar is ``-np.mean`` along the
+    rows of a C-contiguous copy of vz: numpy then sums each row pairwise, as
+    ``-np.mean(vz[j])`` does, bitwise (tested); a reduction over a strided
+    array may add in another order.
     """
     from granviz.analysis.density import kymograph, slab_density
 
@@ -308,5 +309,6 @@ def sample_rows(z, vz, step, n_collisions, first, grid, plan, lz, positions=None
         index=index, step=np.asarray(step, dtype=np.int64), time=index * plan.dt_sample,
         slab=slab_density(z, lz, n_slabs=grid.n_slabs, rule=grid.slab_rule),
         kymo=kymograph(z, lz, n_bins=grid.n_bins, rule=grid.kymograph_rule),
-        v_bar=np.array([-np.mean(vz[j]) for j in range(k)], dtype=float), n_collisions=np.asarray(n_collisions, dtype=np.int64),
+        v_bar=-np.mean(np.ascontiguousarray(vz), axis=1),
+        n_collisions=np.asarray(n_collisions, dtype=np.int64),
         frame_rows=frame_rows, positions=pos, velocities=vel)

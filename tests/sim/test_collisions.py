@@ -1,7 +1,6 @@
 """Event-driven elastic collisions (elastic hard cores, the README's "The model")."""
 
 import math
-import time
 
 import numpy as np
 import pytest

@@ -1,6 +1,5 @@
 """Terminal velocities and the Stokesian-dynamics resistance."""
 
-import math
 
 import numpy as np
 import pytest

@@ -4,7 +4,6 @@ Marked ``validate`` (HOOMD's habit for long statistical runs); they still
 run in CI: ~20 000 steps each.
 """
 
-import math
 
 import numpy as np
 import pytest

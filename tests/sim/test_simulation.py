@@ -115,9 +115,15 @@ def test_st_changes_between_steps_without_restart():
     s.step(1)
     np.testing.assert_allclose(s.velocities, s.terminal_velocities(), atol=0.05)
     s.st = math.inf
-    v = s.velocities
+    v, n0 = s.velocities, s.n_collisions
     s.step(1)
-    assert s.n_collisions > 0 or np.array_equal(s.velocities, v)
+    # ballistic from here: only this step's collisions may change velocities,
+    # and elastic collisions of equal masses keep the total momentum
+    if s.n_collisions == n0:
+        assert np.array_equal(s.velocities, v)
+    else:
+        assert not np.array_equal(s.velocities, v)
+    np.testing.assert_allclose(s.velocities.sum(axis=0), v.sum(axis=0), rtol=0, atol=1e-12)
     assert s.params.st == 10.0 and s.st == math.inf
 
 

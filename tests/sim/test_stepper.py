@@ -75,10 +75,10 @@ def test_step_sampled_is_repeated_step(profile):
         pos.append(b.positions)
         vel.append(b.velocities)
         ncoll.append(b.n_collisions)
-    assert np.array_equal(res["positions"], np.array(pos))
-    assert np.array_equal(res["velocities"], np.array(vel))
-    assert np.array_equal(res["n_collisions"], np.array(ncoll))
-    assert np.array_equal(res["step"], 3 * np.arange(1, 26))
+    assert np.array_equal(res.positions, np.array(pos))
+    assert np.array_equal(res.velocities, np.array(vel))
+    assert np.array_equal(res.n_collisions, np.array(ncoll))
+    assert np.array_equal(res.step, 3 * np.arange(1, 26))
     assert a.step_count == b.step_count == 75
     assert ncoll[-1] > 0
     assert np.array_equal(a.get_state()["vt"], b.get_state()["vt"])
@@ -108,8 +108,8 @@ def test_failed_factorisation_raises_and_keeps_the_samples():
                        r"\(leading minor 1 of the in-plane matrix, sphere 0\)") as ei:
         s.step_sampled(5, 3)
     part = ei.value.samples
-    assert list(part["step"]) == [6, 9]
-    assert part["positions"].shape == (2, 30, 3)
+    assert list(part.step) == [6, 9] and len(part) == 2
+    assert part.positions.shape == (2, 30, 3)
     assert s.step_count == 10  # steps 3-9 done; step 10 needed the failed v_t
     with pytest.raises(HydroError, match="the mobility matrix"):
         s.step(1)

@@ -36,8 +36,8 @@ def test_sample_rows_are_the_rows_of_one_sample_at_a_time():
     grid = SamplingGrid(position_every=0.6)
     plan = grid.plan(sim.params.dt)
     res = sim.step_sampled(7, plan.sample_every)
-    pos, vel = res["positions"], res["velocities"]
-    rows = sample_rows(pos[:, :, 2], vel[:, :, 2], res["step"], res["n_collisions"], 1,
+    pos, vel = res.positions, res.velocities
+    rows = sample_rows(pos[:, :, 2], vel[:, :, 2], res.step, res.n_collisions, 1,
                        grid, plan, 80.0, pos, vel)
     assert len(rows) == 7 and list(rows.index) == list(range(1, 8))
     np.testing.assert_array_equal(rows.time, np.arange(1, 8) * 0.3)
