@@ -25,7 +25,7 @@ import numpy as np
 
 from granviz.runs.sampling import DT_SAMPLE, SamplingGrid
 
-__all__ = ["RunSpec", "POSITION_EVERY", "FLUSH_EVERY", "ensure_run", "run_all"]
+__all__ = ["RunSpec", "POSITION_EVERY", "FLUSH_EVERY", "file_state", "ensure_run", "run_all"]
 
 #: Simulated time between flushes (and checkpoints) of a run file, a/U0
 #: (the sampling grid's default).
@@ -63,18 +63,18 @@ class RunSpec:
         return f"{self.label}/seed{self.seed}"
 
 
-def _file_state(path):
-    """(params, complete, t_end, checkpoint_time) of a run file, or None if unreadable."""
+def file_state(path):
+    """(params, complete, t_end, checkpoint_time, sampling) of a run file, or None if unreadable."""
     from granviz.runs.runfile import RunFile, RunFileError
     try:
         with RunFile(path) as rf:
-            return rf.params, rf.complete, rf.t_end, rf.checkpoint_time
+            return rf.params, rf.complete, rf.t_end, rf.checkpoint_time, rf.sampling
     except RunFileError:
         return None
 
 
-def ensure_run(params, t_end, path, *, progress_fn=None, position_every=POSITION_EVERY,
-               flush_every=FLUSH_EVERY, dt_sample=DT_SAMPLE):
+def ensure_run(params, t_end, path, *, progress_fn=None, grid=None,
+               position_every=POSITION_EVERY, flush_every=FLUSH_EVERY, dt_sample=DT_SAMPLE):
     """Bring the run file ``path`` to a complete run of ``params`` up to ``t_end``.
 
     - ``path`` complete, same parameters, reaching ``t_end``: nothing to do.
@@ -98,8 +98,13 @@ def ensure_run(params, t_end, path, *, progress_fn=None, position_every=POSITION
     progress_fn : callable, optional
         ``progress_fn(t)`` with the simulated time reached (a/U0), called about
         every 30 a/U0 and at the end.
+    grid : granviz.runs.sampling.SamplingGrid, optional
+        The sampling grid of a new run; a file on another grid (other slabs
+        or bins) is not this run. Default: the paper's grid with the three
+        intervals below.
     position_every, flush_every, dt_sample : float
-        As in :func:`granviz.runs.runner.run_to_file`, a/U0.
+        As in :func:`granviz.runs.runner.run_to_file`, a/U0 (used when
+        ``grid`` is None).
 
     Returns
     -------
@@ -111,11 +116,19 @@ def ensure_run(params, t_end, path, *, progress_fn=None, position_every=POSITION
     Raises
     ------
     ValueError
-        ``path`` holds a complete run with other parameters (the message
-        names the file).
+        ``path`` holds a complete run with other parameters or on another
+        grid (the message names the file).
     """
     from granviz.runs.runfile import RunFileError
     from granviz.runs.runner import run_to_file
+
+    if grid is None:
+        grid = SamplingGrid(dt_sample=dt_sample, position_every=position_every,
+                            flush_every=flush_every)
+
+    def same_run(st):
+        return (st[0] == params and int(st[4]["n_slabs"]) == grid.n_slabs
+                and int(st[4]["n_bins"]) == grid.n_bins)
 
     final = os.fspath(path)
     part = final + ".part"
@@ -123,12 +136,13 @@ def ensure_run(params, t_end, path, *, progress_fn=None, position_every=POSITION
     wall0 = _time.perf_counter()
     out = {"path": final, "worker_pid": os.getpid(), "resumed_from": None}
     status = "new"
-    state = _file_state(final) if os.path.exists(final) else None
+    state = file_state(final) if os.path.exists(final) else None
     if state is not None:
-        fparams, complete, ft_end, _ = state
-        if fparams != params:
-            raise ValueError(f"{final} holds a run with other parameters ({fparams}); "
-                             "choose another output directory or remove the file")
+        fparams, complete, ft_end = state[:3]
+        if not same_run(state):
+            raise ValueError(f"{final} holds a run with other parameters or on another "
+                             f"sampling grid ({fparams}); choose another output directory "
+                             "or remove the file")
         if complete and ft_end >= t_end - 1e-9:
             if progress_fn is not None:
                 progress_fn(t_end)
@@ -141,19 +155,19 @@ def ensure_run(params, t_end, path, *, progress_fn=None, position_every=POSITION
 
     resume = False
     if os.path.exists(part):
-        pstate = _file_state(part)
-        if pstate is not None and pstate[0] == params and math.isfinite(pstate[3]):
+        pstate = file_state(part)
+        if pstate is not None and same_run(pstate) and math.isfinite(pstate[3]):
             resume = True
             status = "resumed" if status == "new" else status
 
-    every = max(1, int(round(flush_every / dt_sample)))
+    every = max(1, int(round(grid.flush_every / grid.dt_sample)))
 
     def callback(sim, i):
-        if progress_fn is not None and i % every == 0:
-            progress_fn(i * dt_sample)
+        if i % every == 0:
+            progress_fn(i * grid.dt_sample)
 
-    kw = dict(position_every=position_every, sample_dt=dt_sample, flush_every=flush_every,
-              progress=False, callback=callback)
+    # without a progress function the loop steps in chunks (no callback)
+    kw = dict(grid=grid, progress=False, callback=None if progress_fn is None else callback)
     res = None
     if resume:
         try:
@@ -201,7 +215,7 @@ def _start_time(spec):
     """Simulated time already on disk for ``spec`` (for the progress bar)."""
     for p in (spec.path, spec.path + ".part"):
         if os.path.exists(p):
-            st = _file_state(p)
+            st = file_state(p)
             if st is not None and st[0] == spec.params:
                 return st[2] if (st[1] and p == spec.path) else max(0.0, st[3] if
                                                                     math.isfinite(st[3]) else 0.0)
@@ -250,7 +264,7 @@ def run_all(specs, t_end, workers=2, progress=True, **run_kw):
         raise ValueError(f"workers must be a positive integer, got {workers!r}")
     t_end = float(t_end)
     for s in specs:  # fail before any work rather than after a long run
-        st = _file_state(s.path) if os.path.exists(s.path) else None
+        st = file_state(s.path) if os.path.exists(s.path) else None
         if st is not None and st[0] != s.params:
             raise ValueError(f"{s.path} holds a run with other parameters ({st[0]}); "
                              "choose another output directory or remove the file")

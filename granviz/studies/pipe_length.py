@@ -55,7 +55,6 @@ from __future__ import annotations
 
 import math
 import os
-import sys
 import time as _time
 from dataclasses import dataclass
 
@@ -63,7 +62,9 @@ import numpy as np
 
 from granviz.checks import json_safe
 from granviz.paper.table2 import seed_stat
+from granviz.runs.campaign import ensure_run, file_state
 from granviz.runs.sampling import DT_SAMPLE, SamplingGrid
+from granviz.studies.tasks import FileLock, atomic_write, run_tasks
 
 __all__ = [
     "DEFAULT_LENGTHS",
@@ -74,7 +75,6 @@ __all__ = [
     "PipeRun",
     "analyze_pipe_run",
     "count_bands",
-    "ensure_pipe_run",
     "estimate_file_bytes",
     "pipe_grid",
     "pipe_length_markdown",
@@ -251,75 +251,6 @@ def pipe_length_specs(out_dir, lengths=DEFAULT_LENGTHS, st_values=DEFAULT_ST, se
     return specs
 
 
-def _file_state(path):
-    from granviz.runs.runfile import RunFile, RunFileError
-    try:
-        with RunFile(path) as rf:
-            return rf.params, rf.complete, rf.t_end, rf.checkpoint_time, rf.sampling
-    except RunFileError:
-        return None
-
-
-def ensure_pipe_run(params, t_end, path, grid):
-    """Bring ``path`` to a complete run to ``t_end`` on ``grid`` (skip, resume or start).
-
-    As :func:`granviz.runs.campaign.ensure_run`, with the study's sampling grid:
-    a complete file with the same parameters reaching ``t_end`` is skipped;
-    ``path + ".part"`` with the same parameters and slabs is resumed from its
-    checkpoint (bitwise the uninterrupted run); otherwise a new run is written
-    to ``path + ".part"``; a complete ``.part`` is renamed to ``path``.
-
-    Returns
-    -------
-    dict
-        ``status`` ("skipped", "new", "resumed", "interrupted"), ``t`` (a/U0),
-        ``wall_time`` (s), ``resumed_from``, ``worker_pid``.
-
-    Raises
-    ------
-    ValueError
-        ``path`` holds a run with other parameters or another grid.
-    """
-    from granviz.runs.runfile import RunFileError
-    from granviz.runs.runner import run_to_file
-
-    final = os.fspath(path)
-    part = final + ".part"
-    wall0 = _time.perf_counter()
-    out = {"path": final, "worker_pid": os.getpid(), "resumed_from": None}
-    if os.path.exists(final):
-        st = _file_state(final)
-        if st is None:
-            raise ValueError(f"{final} exists but is not a readable run file; remove it")
-        if st[0] != params or int(st[4]["n_slabs"]) != grid.n_slabs:
-            raise ValueError(f"{final} holds a run with other parameters or slabs; "
-                             "choose another output directory or remove the file")
-        if st[1] and st[2] >= t_end - 1e-9:
-            return {**out, "status": "skipped", "t": st[2],
-                    "wall_time": _time.perf_counter() - wall0}
-        os.replace(final, part)
-    kw = dict(progress=False, flush_seconds=60.0)
-    res, status = None, "new"
-    if os.path.exists(part):
-        st = _file_state(part)
-        if st is not None and st[0] == params and int(st[4]["n_slabs"]) == grid.n_slabs \
-                and math.isfinite(st[3]):
-            try:
-                res = run_to_file(params, t_end, part, resume=True, **kw)
-                status = "resumed"
-            except RunFileError:
-                res = None  # damaged checkpoint: start afresh
-    if res is None:
-        status = "new"
-        res = run_to_file(params, t_end, part, grid=grid, force=True, **kw)
-    if res.interrupted:
-        status = "interrupted"
-    elif res.complete:
-        os.replace(part, final)
-    return {**out, "status": status, "t": res.t, "resumed_from": res.resumed_from,
-            "wall_time": _time.perf_counter() - wall0}
-
-
 def count_bands(kymo, dz=KYMO_BIN, height=SLAB_HEIGHT, factor=BAND_FACTOR):
     """Dense bands per kymograph row (module docstring), averaged over rows.
 
@@ -485,15 +416,13 @@ def analyze_pipe_run(path, t_skip=T_SKIP, max_kymo_rows=16384):
 
 def _task(spec):
     """One (St', Lz, seed): run (or skip, or resume) and analyse; plain numbers out."""
-    from granviz.studies.sweep import _FileLock
-
     try:
         from distributed import get_worker
         worker = get_worker().address
     except (ImportError, ValueError):
         worker = None
-    with _FileLock(spec.path + ".lock", timeout=3600.0):
-        res = ensure_pipe_run(spec.params, spec.t_end, spec.path, spec.grid)
+    with FileLock(spec.path + ".lock", timeout=3600.0):
+        res = ensure_run(spec.params, spec.t_end, spec.path, grid=spec.grid)
     if res["status"] == "interrupted":
         raise RuntimeError(f"{spec.path}: run interrupted at t = {res['t']:g}")
     out = {"key": spec.key, "st": spec.st, "lz": spec.lz, "seed": spec.seed,
@@ -763,7 +692,6 @@ def write_outputs(out_dir, summary):
     import json
 
     from granviz.render.figures import fig_to_png_bytes
-    from granviz.studies.sweep import _atomic_write
 
     out_dir = os.fspath(out_dir)
     paths = {"json": os.path.join(out_dir, "pipe_length.json"),
@@ -771,14 +699,14 @@ def write_outputs(out_dir, summary):
              "spectra": os.path.join(out_dir, "pipe_length_spectra.png"),
              "knee": os.path.join(out_dir, "pipe_length_knee.png"),
              "kymograph": os.path.join(out_dir, "pipe_length_kymograph.png")}
-    _atomic_write(paths["json"], json.dumps(json_safe(summary), indent=1, allow_nan=False))
-    _atomic_write(paths["md"], pipe_length_markdown(summary))
-    _atomic_write(paths["spectra"], fig_to_png_bytes(spectra_figure(summary)), binary=True)
-    _atomic_write(paths["knee"], fig_to_png_bytes(knee_figure(summary)), binary=True)
+    atomic_write(paths["json"], json.dumps(json_safe(summary), indent=1, allow_nan=False))
+    atomic_write(paths["md"], pipe_length_markdown(summary))
+    atomic_write(paths["spectra"], fig_to_png_bytes(spectra_figure(summary)), binary=True)
+    atomic_write(paths["knee"], fig_to_png_bytes(knee_figure(summary)), binary=True)
     runs = summary["runs"]
     if runs:
         longest = max(runs, key=lambda r: (r["lz"], -r["seed"]))
-        _atomic_write(paths["kymograph"], fig_to_png_bytes(kymograph_figure(
+        atomic_write(paths["kymograph"], fig_to_png_bytes(kymograph_figure(
             os.path.join(out_dir, longest["file"]))), binary=True)
     else:
         del paths["kymograph"]
@@ -804,7 +732,7 @@ def report_finished(out_dir, lengths=DEFAULT_LENGTHS, st_values=DEFAULT_ST, seed
                               t_record, t_skip)
     runs = []
     for s in specs:
-        st = _file_state(s.path) if os.path.exists(s.path) else None
+        st = file_state(s.path) if os.path.exists(s.path) else None
         if st is None or st[0] != s.params or not st[1] or st[2] < s.t_end - 1e-9:
             continue
         r = {"key": s.key, "st": s.st, "lz": s.lz, "seed": s.seed, "status": "skipped",
@@ -849,69 +777,20 @@ def run_pipe_length(out_dir, lengths=DEFAULT_LENGTHS, st_values=DEFAULT_ST, seed
     dict
         The summary with ``settings``, ``failed``, ``paths``.
     """
-    from distributed import Client, KilledWorker, LocalCluster, as_completed
-    from tqdm.auto import tqdm
-
     if isinstance(retries, bool) or not isinstance(retries, (int, np.integer)) or retries < 0:
         raise ValueError(f"retries must be an integer >= 0, got {retries!r}")
     specs = pipe_length_specs(out_dir, lengths, st_values, seeds, overrides, f0_factor,
                               t_record, t_skip)
     out_dir = os.fspath(out_dir)
     os.makedirs(out_dir, exist_ok=True)
-    cluster = None
-    if scheduler is None:
-        n_workers = int(n_workers)
-        if n_workers < 1:
-            raise ValueError(f"n_workers must be >= 1, got {n_workers}")
-        cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                               dashboard_address=None)
-        address = cluster.scheduler_address
-    else:
-        address = str(scheduler)
     wall0 = _time.perf_counter()
-    results, failed = {}, {}
     # longest runs first, so the short ones fill the gaps at the end
     order = sorted(specs, key=lambda s: -s.t_end * s.lz)
-    try:
-        try:
-            client = Client(address, timeout="20s")
-        except OSError as exc:
-            raise ValueError(f"scheduler {address}: cannot connect ({exc})") from None
-        with client:
-            by_key = {s.key: s for s in order}
-            attempts = dict.fromkeys(by_key, 0)
-
-            def submit(key):
-                attempts[key] += 1
-                return client.submit(_task, by_key[key], key=f"granviz-pipe-{key}-try"
-                                     f"{attempts[key]}", pure=False, retries=retries)
-
-            futures = {submit(k): k for k in by_key}
-            if on_submit is not None:
-                on_submit(client, list(futures))
-            bar = tqdm(total=len(specs), unit="run", file=sys.stderr, disable=not progress,
-                       dynamic_ncols=True)
-            try:
-                ac = as_completed(list(futures))
-                for fut in ac:
-                    key = futures.pop(fut)
-                    try:
-                        results[key] = fut.result()
-                        bar.update(1)
-                    except Exception as exc:
-                        if isinstance(exc, KilledWorker) and attempts[key] <= retries:
-                            new = submit(key)
-                            futures[new] = key
-                            ac.add(new)
-                        else:
-                            failed[key] = f"{type(exc).__name__}: {exc}"
-                            bar.update(1)
-            finally:
-                bar.close()
-            workers_seen = sorted(client.scheduler_info().get("workers", {}))
-    finally:
-        if cluster is not None:
-            cluster.close()
+    done = run_tasks({s.key: (_task, (s,)) for s in order}, scheduler=scheduler,
+                     n_workers=n_workers, retries=retries, progress=progress,
+                     on_submit=on_submit)
+    results, failed, attempts = done["results"], done["failed"], done["attempts"]
+    address, workers_seen = done["scheduler"], done["workers"]
 
     runs = [results[s.key] for s in specs if s.key in results]
     summary = _finish_summary(runs, specs, lengths, st_values, seeds, f0_factor, t_skip,

@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import math
 import os
-import sys
 import time as _time
 
 import numpy as np
@@ -38,6 +37,12 @@ from granviz.checks import json_safe
 from granviz.paper.table1 import DEFAULT_T_END
 from granviz.paper.table2 import seed_stat
 from granviz.runs.campaign import RunSpec
+from granviz.studies.tasks import (
+    FileLock,
+    atomic_write,
+    default_cluster_size,
+    run_tasks,
+)
 
 __all__ = ["sweep_specs", "run_sweep", "summarize_sweep", "summary_markdown",
            "phase_diagram_figure", "default_cluster_size"]
@@ -99,38 +104,6 @@ def sweep_specs(out_dir, st_values, n_values, seeds=3, hydro="sd", dt=None, firs
     return specs
 
 
-def default_cluster_size():
-    """Workers of the default LocalCluster: one single-threaded process per core."""
-    return max(1, os.cpu_count() or 1)
-
-
-class _FileLock:
-    """Exclusive ``flock`` on ``path``; the kernel drops it if the holder dies."""
-
-    def __init__(self, path, timeout=600.0):
-        self.path, self.timeout, self.fh = path, timeout, None
-
-    def __enter__(self):
-        import fcntl
-        self.fh = open(self.path, "a")
-        t0 = _time.monotonic()
-        while True:
-            try:
-                fcntl.flock(self.fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                return self
-            except BlockingIOError:
-                if _time.monotonic() - t0 > self.timeout:
-                    self.fh.close()
-                    raise TimeoutError(f"{self.path} stayed locked for {self.timeout:g} s")
-                _time.sleep(0.2)
-
-    def __exit__(self, *exc):
-        import fcntl
-        fcntl.flock(self.fh, fcntl.LOCK_UN)
-        self.fh.close()
-        return False
-
-
 def _sweep_task(label, seed, params, t_end, path, n_last):
     """One grid point and seed: run (or skip, or resume) and analyse; plain numbers out."""
     from granviz.paper.table2 import analyze_run
@@ -141,7 +114,7 @@ def _sweep_task(label, seed, params, t_end, path, n_last):
         worker = get_worker().address
     except (ImportError, ValueError):
         worker = None
-    with _FileLock(os.fspath(path) + ".lock"):
+    with FileLock(os.fspath(path) + ".lock"):
         res = ensure_run(params, t_end, path)
     out = {"label": label, "seed": int(seed), "st": params.st, "n": params.n,
            "hydro": params.hydro, "file": os.path.basename(path), "status": res["status"],
@@ -205,9 +178,6 @@ def run_sweep(out_dir, st_values, n_values, seeds=3, t_end=None, scheduler=None,
     """
     import json
 
-    from distributed import Client, KilledWorker, LocalCluster, as_completed
-    from tqdm.auto import tqdm
-
     t_end = DEFAULT_T_END if t_end is None else float(t_end)
     if not (math.isfinite(t_end) and t_end > 0):
         raise ValueError(f"t_end must be a positive time, got {t_end!r}")
@@ -217,63 +187,13 @@ def run_sweep(out_dir, st_values, n_values, seeds=3, t_end=None, scheduler=None,
     out_dir = os.fspath(out_dir)
     os.makedirs(out_dir, exist_ok=True)
 
-    cluster = None
-    if scheduler is None:
-        n_workers = default_cluster_size() if n_workers is None else int(n_workers)
-        if n_workers < 1:
-            raise ValueError(f"n_workers must be >= 1, got {n_workers}")
-        cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                               dashboard_address=None)
-        address = cluster.scheduler_address
-    else:
-        address = str(scheduler)
     wall0 = _time.perf_counter()
-    results, failed = {}, {}
-    try:
-        try:
-            client = Client(address, timeout="20s")
-        except OSError as exc:
-            raise ValueError(f"scheduler {address}: cannot connect ({exc})") from None
-        with client:
-            by_key = {_task_key(s): s for s in specs}
-            attempts = dict.fromkeys(by_key, 0)
-
-            def submit(key):
-                s = by_key[key]
-                attempts[key] += 1
-                # a fresh key per attempt: the scheduler forgets an erred key's history
-                return client.submit(_sweep_task, s.label, s.seed, s.params, t_end, s.path,
-                                     n_last, key=f"{key}-try{attempts[key]}", pure=False,
-                                     retries=retries)
-
-            futures = {submit(k): k for k in by_key}
-            if on_submit is not None:
-                on_submit(client, list(futures))
-            bar = tqdm(total=len(specs), unit="run", file=sys.stderr, disable=not progress,
-                       dynamic_ncols=True)
-            try:
-                ac = as_completed(list(futures))
-                for fut in ac:
-                    key = futures.pop(fut)
-                    try:
-                        results[key] = fut.result()
-                        bar.update(1)
-                    except Exception as exc:
-                        # Dask already retried exceptions (retries=); a worker lost
-                        # more often than allowed-failures is worth another go
-                        if isinstance(exc, KilledWorker) and attempts[key] <= retries:
-                            new = submit(key)
-                            futures[new] = key
-                            ac.add(new)
-                        else:
-                            failed[key] = f"{type(exc).__name__}: {exc}"
-                            bar.update(1)
-            finally:
-                bar.close()
-            workers_seen = sorted(client.scheduler_info().get("workers", {}))
-    finally:
-        if cluster is not None:
-            cluster.close()
+    by_key = {_task_key(s): s for s in specs}
+    done = run_tasks({k: (_sweep_task, (s.label, s.seed, s.params, t_end, s.path, n_last))
+                      for k, s in by_key.items()}, scheduler=scheduler, n_workers=n_workers,
+                     retries=retries, progress=progress, on_submit=on_submit)
+    results, failed, attempts = done["results"], done["failed"], done["attempts"]
+    address, workers_seen = done["scheduler"], done["workers"]
 
     runs = [results[k] for k in by_key if k in results]
     summary = summarize_sweep(runs, st_values=[s.params.st for s in specs],
@@ -293,19 +213,12 @@ def run_sweep(out_dir, st_values, n_values, seeds=3, t_end=None, scheduler=None,
     paths = {"json": os.path.join(out_dir, "summary.json"),
              "md": os.path.join(out_dir, "summary.md"),
              "png": os.path.join(out_dir, "phase_diagram.png")}
-    _atomic_write(paths["json"], json.dumps(json_safe(summary), indent=1, allow_nan=False))
-    _atomic_write(paths["md"], summary_markdown(summary))
+    atomic_write(paths["json"], json.dumps(json_safe(summary), indent=1, allow_nan=False))
+    atomic_write(paths["md"], summary_markdown(summary))
     from granviz.render.figures import fig_to_png_bytes
-    _atomic_write(paths["png"], fig_to_png_bytes(phase_diagram_figure(summary)), binary=True)
+    atomic_write(paths["png"], fig_to_png_bytes(phase_diagram_figure(summary)), binary=True)
     summary["paths"] = paths
     return summary
-
-
-def _atomic_write(path, data, binary=False):
-    tmp = path + ".tmp"
-    with open(tmp, "wb" if binary else "w") as fh:
-        fh.write(data)
-    os.replace(tmp, path)
 
 
 def summarize_sweep(runs, st_values=None, n_values=None):
