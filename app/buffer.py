@@ -31,6 +31,11 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from granviz.runs.sampling import SamplingGrid
+
+#: The sampling grid whose rows the buffer holds by default (the paper's).
+_GRID = SamplingGrid()
+
 __all__ = ["Snapshot", "SnapshotBuffer", "History"]
 
 #: Statuses a snapshot can carry.
@@ -100,7 +105,7 @@ class Snapshot:
     time_per_s: float = 0.0
     n_samples: int = 0
     segment_start: int = 0
-    dt_sample: float = 0.3
+    dt_sample: float = _GRID.dt_sample
     wall_clock: float = 0.0
 
 
@@ -174,7 +179,7 @@ class History:
     need no more than 7 digits.
     """
 
-    def __init__(self, n=0, n_slabs=20, n_bins=80, max_samples=None):
+    def __init__(self, n=0, n_slabs=_GRID.n_slabs, n_bins=_GRID.n_bins, max_samples=None):
         self.n_particles = int(n)
         self.n_slabs = int(n_slabs)
         self.n_bins = int(n_bins)
@@ -196,7 +201,7 @@ class SnapshotBuffer:
     ----------
     max_samples : int
         Most sample rows kept (default 2**17 = 131072, 39 000 a/U0 at
-        0.3 a/U0 per sample, about 60 MB for N = 30). When full, the oldest
+        0.3 a/U0 per sample; its memory is stated in the README). When full, the oldest
         quarter of the rows (and the frames before the first kept sample)
         is dropped; :attr:`History.n_dropped` counts them.
 
@@ -218,7 +223,7 @@ class SnapshotBuffer:
 
     # -- writer side ---------------------------------------------------------
 
-    def reset(self, generation, n, n_slabs=20, n_bins=80):
+    def reset(self, generation, n, n_slabs=_GRID.n_slabs, n_bins=_GRID.n_bins):
         """Start the history of a new run (drops the old one)."""
         with self._cond:
             self._generation = int(generation)

@@ -26,7 +26,7 @@ def add_arguments(p):
                         "(default: the current directory; paths leading out are refused)")
     p.add_argument("--history", type=int, default=None, metavar="SAMPLES",
                    help="samples of its run a tab keeps in memory, one per 0.3 a/U0 "
-                        "(default 131072 = 2**17: 39 000 a/U0, ~60 MB; older ones are "
+                        "(default 131072 = 2**17: 39 000 a/U0, ~100 MB; older ones are "
                         "dropped, and a save then says so)")
     p.add_argument("--show", action="store_true", help="open a browser tab")
 
