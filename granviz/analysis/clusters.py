@@ -32,8 +32,8 @@ plain arrays:
 - :func:`pattern_persistence` -- how long the density pattern keeps its
   shape while it moves (steady against unsteady waves).
 
-:func:`measure_run` reads a run file (:func:`granviz.runs.runfile.open_run`)
-and returns all of them for it.
+:func:`granviz.runs.measures.measure_run` returns all of them for a run
+file (reading files belongs to the runs room, above this one).
 
 Wall spheres (the optional fixed column at x = 0) never belong to a
 cluster: they touch each other, so counting them would link every sphere
@@ -54,8 +54,7 @@ __all__ = ["LINK_GAP", "LIFETIME_LEVEL", "cluster_labels", "largest_cluster",
            "largest_cluster_fraction", "internal_motion", "cluster_lifetime",
            "membership_autocorrelation", "horizontal_velocity_variance", "collision_rate",
            "overlap_depths", "overlap_histogram", "density_correlation_length",
-           "uniformity_index", "pattern_persistence", "PERSISTENCE_LEVEL", "PATTERN_SMOOTHING",
-           "measure_run"]
+           "uniformity_index", "pattern_persistence", "PERSISTENCE_LEVEL", "PATTERN_SMOOTHING"]
 
 #: Surface gap (a) below which two spheres belong to one cluster (the gap
 #: named in the claims: spheres closer than a fifth of a radius).
@@ -97,7 +96,8 @@ def _frames(x, name):
     return (arr[None] if single else arr), single
 
 
-def _gap(gap):
+def check_gap(gap):
+    """``gap`` as a finite float >= 0 (a link gap, a), or a one-line ValueError."""
     g = float(gap) if isinstance(gap, (int, float, np.floating, np.integer)) else math.nan
     if not (math.isfinite(g) and g >= 0):
         raise ValueError(f"gap must be a finite number >= 0, got {gap!r}")
@@ -151,7 +151,7 @@ def cluster_labels(positions, box, gap=LINK_GAP):
 
     pos, single = _frames(positions, "positions")
     b = _box(box)
-    g = _gap(gap)
+    g = check_gap(gap)
     lx, lz = float(b[0]), float(b[2])
     if min(lx, lz) < 2.0 * (2.0 + g):
         raise ValueError(f"box Lx = {lx:g}, Lz = {lz:g} is narrower than 2 (2 + gap) = "
@@ -646,105 +646,3 @@ def pattern_persistence(kymo, bin_height, dt_sample, level=PERSISTENCE_LEVEL,
         return float(lags[0] * (1.0 - level) / (1.0 - c[0]) * dt)
     frac = (c[k - 1] - level) / (c[k - 1] - c[k])
     return float((lags[k - 1] + frac * (lags[k] - lags[k - 1])) * dt)
-
-
-# ---------------------------------------------------------------------------
-# one run file
-
-def measure_run(path, t_start=None, gap=LINK_GAP):
-    """All measures of this module for one run file.
-
-    Parameters
-    ----------
-    path : str or os.PathLike
-        A run file (:func:`granviz.runs.runfile.open_run`) with at least two
-        particle frames after ``t_start``.
-    t_start : float, optional
-        Measure from this time, a/U0 (default: half the run, so the
-        transient from the random start is left out).
-    gap : float
-        Link gap of the clusters, a.
-
-    Returns
-    -------
-    dict
-        ``path``, ``params`` (SimParams), ``t_start``, ``t_last`` (a/U0),
-        ``n_frames`` (used), ``dt_frame`` (a/U0);
-        ``largest_cluster_fraction``, ``internal_motion``,
-        ``horizontal_velocity_variance`` (U0^2): means over the frames;
-        ``largest_cluster_fraction_series`` (per frame);
-        ``cluster_lifetime``, ``cluster_lifetime_lower_bound`` (a/U0);
-        ``collision_rate`` (events per sphere per a/U0, from the samples);
-        ``v_bar`` (mean of the sample series, U0);
-        ``uniformity_index`` (count rule slabs, else NaN);
-        ``density_correlation_length`` (a);
-        ``V_c`` (U0: the pattern's downward speed,
-        :func:`granviz.analysis.density.cluster_speed` on the kymograph
-        smoothed over :data:`PATTERN_SMOOTHING`, as in Table II);
-        ``pattern_persistence`` (a/U0, :func:`pattern_persistence`);
-        ``overlap`` (:func:`overlap_histogram` of the frames, wall included);
-        ``contact`` (the run's contact mode, "exact" when the parameters
-        have none).
-    """
-    from granviz.runs.runfile import open_run
-
-    g = _gap(gap)
-    with open_run(path) as rf:
-        params = rf.params
-        box = rf.box
-        ft = rf.frame_times
-        t_last = float(rf.sample_times[-1]) if rf.n_samples else math.nan
-        t0 = 0.5 * t_last if t_start is None else float(t_start)
-        sel = ft >= t0 - 1e-9
-        if np.count_nonzero(sel) < 2:
-            raise ValueError(f"{rf.path} has {int(np.count_nonzero(sel))} particle frame(s) "
-                             f"from t = {t0:g}; measure_run needs at least 2")
-        i0 = int(np.flatnonzero(sel)[0])
-        pos = rf.positions[i0:]
-        vel = rf.velocities[i0:]
-        ft = ft[i0:]
-        st = rf.sample_times
-        keep = st >= t0 - 1e-9
-        ncoll = rf.n_collisions[keep]
-        stimes = st[keep]
-        vbar = rf.v_bar[keep]
-        slab = rf.slab_density[keep]
-        kymo = rf.kymograph[keep]
-        sampling = rf.sampling
-        wall = rf.wall_positions
-    n = pos.shape[1]
-    dt_frame = float(np.median(np.diff(ft)))
-    labels = cluster_labels(pos, box, g)
-    frac = (labels == 0).mean(axis=1)
-    life = cluster_lifetime(labels, dt_frame)
-    vb_frames = -vel[:, :, 2].mean(axis=1)
-    motion = (internal_motion(pos, vel, box, gap=g) if np.all(vb_frames > 0)
-              else np.full(len(ft), np.nan))
-    lz = float(box[2])
-    from granviz.analysis.density import cluster_speed, smooth_kymograph
-    bin_h = lz / kymo.shape[1]
-    dt_s = float(sampling["dt_sample"])
-    if kymo.shape[0] >= 3:
-        v_c = cluster_speed(smooth_kymograph(kymo, bin_h, PATTERN_SMOOTHING), bin_h, dt_s)
-        persist = pattern_persistence(kymo, bin_h, dt_s)
-    else:
-        v_c = persist = math.nan
-    return {
-        "path": str(path), "params": params, "t_start": float(ft[0]), "t_last": t_last,
-        "n_frames": int(len(ft)), "dt_frame": dt_frame, "gap": g,
-        "largest_cluster_fraction": float(frac.mean()),
-        "largest_cluster_fraction_series": frac,
-        "internal_motion": float(np.nanmean(motion)) if np.any(np.isfinite(motion))
-        else math.nan,
-        "cluster_lifetime": life["lifetime"],
-        "cluster_lifetime_lower_bound": life["lower_bound"],
-        "horizontal_velocity_variance": float(np.mean(horizontal_velocity_variance(vel))),
-        "collision_rate": collision_rate(ncoll, stimes, n),
-        "v_bar": float(np.mean(vbar)),
-        "uniformity_index": (uniformity_index(slab, n) if sampling.get("slab_rule") == "count"
-                             else math.nan),
-        "density_correlation_length": density_correlation_length(kymo, bin_h),
-        "V_c": v_c, "pattern_persistence": persist,
-        "overlap": overlap_histogram(overlap_depths(pos, box, wall)),
-        "contact": str(getattr(params, "contact", "exact")),
-    }

@@ -12,7 +12,7 @@ with its standard error over seeds, the run settings and a verdict
 ("holds", "fails" or "partly") by a rule written in the record function's
 docstring.
 
-The measures come from :func:`granviz.analysis.clusters.measure_run` on
+The measures come from :func:`granviz.runs.measures.measure_run` on
 run files (one per seed) over the window after the transient; errors are
 standard errors over seeds (:func:`granviz.paper.table2.seed_stat`).
 
@@ -381,7 +381,7 @@ def a_frozen_exact_record(analyses):
     Parameters
     ----------
     analyses : list of dict
-        :func:`granviz.analysis.clusters.measure_run` of each seed.
+        :func:`granviz.runs.measures.measure_run` of each seed.
 
     Returns
     -------
@@ -1041,7 +1041,7 @@ def build_records(specs, t_end, curve, baseline_seeds=64, sweep=None):
     analyses : dict
         ``label -> list of measure_run dicts``.
     """
-    from granviz.analysis.clusters import measure_run
+    from granviz.runs.measures import measure_run
 
     t0 = _measure_window(float(t_end))
     an = {label: [measure_run(s.path, t_start=t0) for s in group]

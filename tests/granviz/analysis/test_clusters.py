@@ -5,12 +5,21 @@ import math
 import numpy as np
 import pytest
 
-from granviz.analysis.clusters import (LINK_GAP, cluster_labels, cluster_lifetime,
-                                       collision_rate, density_correlation_length,
-                                       horizontal_velocity_variance, internal_motion,
-                                       largest_cluster, largest_cluster_fraction,
-                                       measure_run, membership_autocorrelation,
-                                       overlap_depths, overlap_histogram, uniformity_index)
+from granviz.analysis.clusters import (
+    LINK_GAP,
+    cluster_labels,
+    cluster_lifetime,
+    collision_rate,
+    density_correlation_length,
+    horizontal_velocity_variance,
+    internal_motion,
+    largest_cluster,
+    largest_cluster_fraction,
+    membership_autocorrelation,
+    overlap_depths,
+    overlap_histogram,
+    uniformity_index,
+)
 
 BOX = (6.0, 2.0, 80.0)
 
@@ -24,9 +33,6 @@ def xz(points):
 def chain(z0, n, spacing=2.1, x=3.0):
     return xz([(x, z0 + k * spacing) for k in range(n)])
 
-
-# ---------------------------------------------------------------------------
-# clusters
 
 def test_chain_across_the_periodic_z_boundary_is_one_cluster():
     # 76.9, 79.0, 1.1 (= 81.1 wrapped), 3.2: gaps 0.1 each, across z = 80
@@ -91,9 +97,6 @@ def test_bad_box_and_gap():
         cluster_labels(pos, (4.0, 2.0, 80.0))
 
 
-# ---------------------------------------------------------------------------
-# internal motion
-
 def test_rigid_moving_cluster_has_zero_internal_motion():
     pos = np.vstack([chain(10.0, 6), xz([(3.0, 50.0)])])
     vel = np.tile([0.13, 0.0, -0.4], (7, 1))
@@ -130,9 +133,6 @@ def test_internal_motion_per_frame_and_bad_input():
     with pytest.raises(ValueError, match="v_bar must be positive"):
         internal_motion(pos, vel, BOX, v_bar=0.0)
 
-
-# ---------------------------------------------------------------------------
-# lifetime
 
 def _labels(frames):
     return cluster_labels(np.stack(frames), BOX)
@@ -183,9 +183,6 @@ def test_lifetime_bad_input():
         membership_autocorrelation(np.zeros((3, 2), int), max_lag=3)
 
 
-# ---------------------------------------------------------------------------
-# velocities, collisions, overlaps
-
 def test_horizontal_velocity_variance_of_a_constructed_field():
     vel = np.zeros((2, 4, 3))
     vel[0, :, 0] = [0.1, -0.1, 0.3, -0.3]       # variance (0.01 + 0.09) / 2
@@ -222,9 +219,6 @@ def test_overlap_depths_and_histogram():
         overlap_histogram([-1.0])
 
 
-# ---------------------------------------------------------------------------
-# density pattern
-
 def test_density_correlation_length_of_a_top_hat():
     # a top-hat of width w along z, moving: C(s) is a triangle, half at s = w/2
     n_bins, w = 80, 16
@@ -260,28 +254,6 @@ def test_uniformity_index_of_independent_uniform_centres_is_one():
         uniformity_index(np.ones((3, 1)), n)
 
 
-# ---------------------------------------------------------------------------
-# a run file
-
-def test_measure_run_on_a_real_run_file(tmp_path):
-    from sim import SimParams
-
-    from granviz.runs.runner import run_to_file
-
-    p = SimParams(st=10.0, n=30, hydro="none", seed=3)
-    path = tmp_path / "run.h5"
-    run_to_file(p, 60.0, path, position_every=3.0, progress=False)
-    m = measure_run(path)
-    assert m["n_frames"] == 11 and m["t_start"] == pytest.approx(30.0)
-    assert 1 / 30 <= m["largest_cluster_fraction"] <= 1.0
-    # free draining: every sphere falls at 1 between collisions
-    assert m["v_bar"] == pytest.approx(1.0, abs=0.05)
-    assert m["collision_rate"] >= 0.0 and m["overlap"]["max"] < 1e-6
-    assert m["contact"] == "exact"
-    with pytest.raises(ValueError, match="needs at least 2"):
-        measure_run(path, t_start=59.0)
-
-
 def test_pattern_persistence_of_a_rigid_and_of_a_changing_pattern():
     from granviz.analysis.clusters import pattern_persistence
 
@@ -302,25 +274,3 @@ def test_pattern_persistence_of_a_rigid_and_of_a_changing_pattern():
     assert pattern_persistence(fading, 1.0, 0.3) < 30 * 0.3
     with pytest.raises(ValueError, match="at least 3 rows"):
         pattern_persistence(rigid[:2], 1.0, 0.3)
-
-
-def test_measure_run_with_a_wall_leaves_the_wall_out_of_the_clusters(tmp_path):
-    from sim import SimParams
-
-    from granviz.runs.runfile import open_run
-    from granviz.runs.runner import run_to_file
-
-    p = SimParams(st=10.0, n=20, hydro="none", wall=True, seed=1)
-    path = tmp_path / "wall.h5"
-    run_to_file(p, 30.0, path, position_every=3.0, progress=False)
-    with open_run(path) as rf:
-        wall = rf.wall_positions
-    # the 40 touching wall spheres would form one cluster of 40 on their own
-    assert wall.shape == (40, 3)
-    m = measure_run(path)
-    # fractions of the 20 mobile spheres (with the wall counted they would be
-    # multiples of 1/60, and at least 40/60)
-    k = m["largest_cluster_fraction_series"] * 20
-    np.testing.assert_allclose(k, np.round(k), atol=1e-12)
-    assert m["largest_cluster_fraction"] < 40 / 60
-    assert m["overlap"]["max"] < 1e-6  # wall pairs are checked as well
