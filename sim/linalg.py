@@ -13,11 +13,9 @@ Two ways in:
   Guide*, 3rd ed., SIAM 1999) through the function pointers that
   ``scipy.linalg.cython_lapack`` exports, in place and with the GIL
   released. The simulation's step uses these, so that a dashboard's
-  threads run Python while LAPACK works (measured on a 3000 x 3000
-  factorisation: a pure-Python counting thread ran 4-5 times slower beside
-  f2py's ``dpotrf`` than beside ``numpy.linalg.cholesky``, which releases
-  the GIL, and at 83 % of that speed beside these kernels, whose timing
-  equals f2py's from 60 x 60 to 3000 x 3000).
+  threads run Python while LAPACK works (scipy's f2py wrappers hold the GIL
+  for the whole factorisation; a test checks that another thread runs
+  during a step).
 
 The kernels see a C-contiguous symmetric matrix as its Fortran transpose
 (the same matrix) and work on the Fortran lower triangle, i.e. the C upper

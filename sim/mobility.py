@@ -180,8 +180,8 @@ def rpy_settling_velocity(xz, table, hx, hz, lx, lz, szz, out):
     """v = M F for F = -e_z on every sphere, without forming M: (N, 2) into out.
 
     Only the xz and zz components of each pair block are needed. The same
-    interpolation as :func:`pair_block`, unrolled for this hot loop (14 %
-    faster, measured); cells with a side below 4, where more than one image
+    interpolation as :func:`pair_block`, unrolled for this hot loop (faster,
+    measured by ``granviz bench core``); cells with a side below 4, where more than one image
     of a pair can overlap, take the general :func:`pair_block`.
     """
     n = xz.shape[0]

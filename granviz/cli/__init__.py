@@ -47,8 +47,8 @@ def limit_blas_threads():
     """One BLAS/OpenMP thread for this process and the ones it starts.
 
     The dense matrices are small (60 x 60 at N = 30), where threads only
-    add overhead and contention: measured on 2 shared cores, an sd step
-    took 600 us with two OpenBLAS threads against 83 us with one. The
+    add overhead and contention (the README, "Speed", gives the measured
+    cost of two threads). The
     environment variables reach worker processes (reproduce, sweep, Dask);
     threadpoolctl covers libraries this process has already loaded. A user
     who sets the variables keeps them.
