@@ -90,8 +90,9 @@ from numba import njit
 from . import ewald
 from .cell import minimum_image, minimum_image_array
 from .linalg import HydroError
-from .lubrication import lub_correction, self_image_correction
+from .lubrication import lub_correction
 from .mobility import pair_block
+from .resistance import self_image_block
 
 __all__ = ["mean_mode", "PipeTable", "pipe_table", "PipeSolver", "check_pipe_geometry",
            "MAX_CROSS_SECTION", "PIPE_SPACING"]
@@ -323,41 +324,6 @@ def _pair_mobility(x, z, pi, pj, table, hx, hz, lx, lz, out):
 
 
 @njit(cache=True, nogil=True)
-def _self_image_block(lx, ly, lz, r_lub):
-    """Lubrication of a sphere with its own images: one (xx, xz, zz) block.
-
-    As in :func:`sim.resistance.add_lubrication`: a sphere and its images
-    move together, so (11) + (12) enters once per image.
-    """
-    ky = int(math.floor(r_lub / ly))
-    kx = int(math.floor(r_lub / lx)) + 1
-    kz = int(math.floor(r_lub / lz)) + 1
-    rl2 = r_lub * r_lub
-    sxx = 0.0
-    sxz = 0.0
-    szz = 0.0
-    for sx in range(-kx, kx + 1):
-        for sz in range(-kz, kz + 1):
-            for k in range(-ky, ky + 1):
-                if sx == 0 and sz == 0 and k == 0:
-                    continue
-                dx = sx * lx
-                dy = k * ly
-                dz = sz * lz
-                r2 = dx * dx + dy * dy + dz * dz
-                if r2 >= rl2:
-                    continue
-                s = math.sqrt(r2)
-                cx, cy = self_image_correction(s)
-                nx = dx / s
-                nz = dz / s
-                sxx += cy + (cx - cy) * nx * nx
-                sxz += (cx - cy) * nx * nz
-                szz += cy + (cx - cy) * nz * nz
-    return sxx, sxz, szz
-
-
-@njit(cache=True, nogil=True)
 def _pair_lubrication(x, z, pi, pj, lx, ly, lz, r_lub, gap_min, out):
     """Lubrication corrections of every pair, summed over its x- and y-images.
 
@@ -543,7 +509,7 @@ class PipeSolver:
         self.rtol = float(rtol)
         self.maxiter = int(maxiter)
         self.z_precond = None if z_precond is None else float(z_precond)
-        self.lub_self = np.array(_self_image_block(lx, ly, lz, self.r_lub)) if hydro == "sd" \
+        self.lub_self = np.array(self_image_block(lx, ly, lz, self.r_lub)[:3]) if hydro == "sd" \
             else np.zeros(3)
         self.timings = {"mobility": 0.0, "lubrication": 0.0, "solve": 0.0}
         self.last = {"iterations": 0, "residual": 0.0, "n_pairs": 0, "n_lub_pairs": 0}

@@ -42,6 +42,49 @@ def _add_block(r, a, b, xx, xz, zz):
 
 
 @njit(cache=True, nogil=True)
+def self_image_block(lx, ly, lz, r_lub):
+    """Lubrication of a sphere with its own periodic images: one in-plane block.
+
+    A sphere and its images move together, so (11) + (12) enters once per
+    image within ``r_lub`` (:func:`sim.lubrication.self_image_correction`).
+
+    Returns
+    -------
+    (float, float, float, int)
+        The xx, xz and zz components (units 6 pi mu a) and the number of
+        images that contributed.
+    """
+    ky = int(math.floor(r_lub / ly))
+    kx = int(math.floor(r_lub / lx)) + 1
+    kz = int(math.floor(r_lub / lz)) + 1
+    rl2 = r_lub * r_lub
+    sxx = 0.0
+    sxz = 0.0
+    szz = 0.0
+    n_self = 0
+    for sx in range(-kx, kx + 1):
+        for sz in range(-kz, kz + 1):
+            for k in range(-ky, ky + 1):
+                if sx == 0 and sz == 0 and k == 0:
+                    continue
+                dx = sx * lx
+                dy = k * ly
+                dz = sz * lz
+                r2 = dx * dx + dy * dy + dz * dz
+                if r2 >= rl2:
+                    continue
+                s = math.sqrt(r2)
+                cx, cy = self_image_correction(s)
+                nx = dx / s
+                nz = dz / s
+                sxx += cy + (cx - cy) * nx * nx
+                sxz += (cx - cy) * nx * nz
+                szz += cy + (cx - cy) * nz * nz
+                n_self += 1
+    return sxx, sxz, szz, n_self
+
+
+@njit(cache=True, nogil=True)
 def add_lubrication(r, xz, ly, lx, lz, r_lub, gap_min):
     """Add the pairwise lubrication corrections onto the in-plane matrix r.
 
@@ -71,29 +114,7 @@ def add_lubrication(r, xz, ly, lx, lz, r_lub, gap_min):
     rl2 = r_lub * r_lub
     # A sphere and its own images: the same block for every sphere (it
     # depends on the cell only), so sum it once.
-    sxx = 0.0
-    sxz = 0.0
-    szz = 0.0
-    n_self = 0
-    for sx in range(-kx, kx + 1):
-        for sz in range(-kz, kz + 1):
-            for k in range(-ky, ky + 1):
-                if sx == 0 and sz == 0 and k == 0:
-                    continue
-                dx = sx * lx
-                dy = k * ly
-                dz = sz * lz
-                r2 = dx * dx + dy * dy + dz * dz
-                if r2 >= rl2:
-                    continue
-                s = math.sqrt(r2)
-                cx, cy = self_image_correction(s)
-                nx = dx / s
-                nz = dz / s
-                sxx += cy + (cx - cy) * nx * nx
-                sxz += (cx - cy) * nx * nz
-                szz += cy + (cx - cy) * nz * nz
-                n_self += 1
+    sxx, sxz, szz, n_self = self_image_block(lx, ly, lz, r_lub)
     for i in range(n):
         _add_block(r, i, i, sxx, sxz, szz)
         count += n_self
