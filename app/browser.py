@@ -19,7 +19,7 @@ import sys
 import time
 import urllib.request
 
-__all__ = ["CHROMIUM", "CHROMIUM_ARGS", "DEEP_JS", "IMG_SRC_JS", "IMG_READY_JS", "free_port",
+__all__ = ["CHROMIUM", "CHROMIUM_ARGS", "DEEP_JS", "CANVAS_TEXT_JS", "LAYOUT_BOXES_JS", "IMG_SRC_JS", "IMG_READY_JS", "free_port",
            "start_server", "stop_server", "status", "launch_browser", "deep_text_js",
            "chromium_available"]
 
@@ -133,3 +133,105 @@ IMG_READY_JS = ("(() => { const i = window.__gvDeep('.gv-particles', 'img'); "
 #: JS expression: the src of the particle image, or null.
 IMG_SRC_JS = ("(() => { const i = window.__gvDeep('.gv-particles', 'img'); "
               "return i ? i.getAttribute('src') : null; })()")
+
+
+#: JS (an init script): records where every canvas draws text. Bokeh draws
+#: titles, axis labels and tick labels with ``fillText`` into its canvases,
+#: so their boxes are not in the DOM; this wraps ``fillText`` and keeps, per
+#: canvas, the boxes drawn since the canvas was last cleared as a whole (a
+#: repaint), in CSS pixels of the page.
+CANVAS_TEXT_JS = """
+(() => {
+  const P = CanvasRenderingContext2D.prototype;
+  const fill = P.fillText, clear = P.clearRect;
+  const log = new WeakMap();
+  window.__gvCanvases = new Set();
+  P.clearRect = function(x, y, w, h) {
+    const m = this.getTransform();
+    if (Math.abs(w * m.a) >= this.canvas.width && Math.abs(h * m.d) >= this.canvas.height)
+      log.set(this.canvas, []);
+    return clear.apply(this, arguments);
+  };
+  P.fillText = function(text, x, y) {
+    const t = String(text);
+    if (t.trim()) {
+      const mt = this.measureText(t), m = this.getTransform();
+      const xs = [x - mt.actualBoundingBoxLeft, x + mt.actualBoundingBoxRight];
+      const ys = [y - mt.actualBoundingBoxAscent, y + mt.actualBoundingBoxDescent];
+      const px = [], py = [];
+      for (const u of xs) for (const v of ys) {
+        px.push(m.a * u + m.c * v + m.e);
+        py.push(m.b * u + m.d * v + m.f);
+      }
+      if (!log.has(this.canvas)) log.set(this.canvas, []);
+      log.get(this.canvas).push({text: t, box: [Math.min(...px), Math.min(...py),
+                                                Math.max(...px), Math.max(...py)]});
+      window.__gvCanvases.add(this.canvas);
+    }
+    return fill.apply(this, arguments);
+  };
+  window.__gvCanvasTexts = function(canvas) { return log.get(canvas) || []; };
+})();
+"""
+
+#: JS expression: the text boxes the layout test checks, in CSS pixels of the
+#: page, as ``{texts: [{group, text, box: [x0, y0, x1, y1], clip: [...]}],
+#: width}``. ``group`` is the CSS class of the component a text belongs to
+#: (``gv-kymo``, ``gv-spectrum``, ``gv-readouts``, ``gv-particles``,
+#: ``header``); ``clip`` is the box the text must stay inside (its canvas,
+#: or its component). Needs :data:`DEEP_JS` and :data:`CANVAS_TEXT_JS`.
+LAYOUT_BOXES_JS = """
+(() => {
+  const out = [];
+  const rect = r => [r.left, r.top, r.right, r.bottom];
+  function group(el) {
+    for (let e = el; e; ) {
+      for (const c of ['gv-kymo', 'gv-spectrum', 'gv-colorbar'])
+        if (e.classList && e.classList.contains(c)) return c;
+      if (e.parentElement) e = e.parentElement;
+      else { const r = e.getRootNode(); e = r && r.host ? r.host : null; }
+    }
+    return null;
+  }
+  for (const cv of window.__gvCanvases) {
+    if (!cv.isConnected) continue;
+    const g = group(cv);
+    if (!g) continue;
+    const r = cv.getBoundingClientRect();
+    const sx = r.width / cv.width, sy = r.height / cv.height;
+    for (const t of window.__gvCanvasTexts(cv)) {
+      const b = t.box;
+      out.push({group: g, text: t.text, clip: rect(r),
+                box: [r.left + b[0] * sx, r.top + b[1] * sy,
+                      r.left + b[2] * sx, r.top + b[3] * sy]});
+    }
+  }
+  function textBox(el) {
+    const range = document.createRange();
+    range.selectNodeContents(el);
+    return rect(range.getBoundingClientRect());
+  }
+  const readouts = window.__gvDeep('.gv-readouts');
+  if (readouts) {
+    const root = readouts.shadowRoot || readouts;
+    const host = rect(readouts.getBoundingClientRect());
+    const cells = root.querySelectorAll('div > span[style*="nowrap"], .gv-status');
+    for (const c of cells)
+      out.push({group: 'gv-readouts', text: c.textContent.trim(), box: textBox(c), clip: host});
+  }
+  const parts = window.__gvDeep('.gv-particles');
+  if (parts) {
+    const root = parts.shadowRoot || parts;
+    const head = root.querySelector('div > div') || root.querySelector('div');
+    if (head)
+      out.push({group: 'gv-particles', text: head.textContent.trim(), box: textBox(head),
+                clip: rect(parts.getBoundingClientRect())});
+  }
+  for (const a of document.querySelectorAll('#header .title')) {
+    if (a.textContent.trim())
+      out.push({group: 'header', text: a.textContent.trim(), box: textBox(a),
+                clip: rect(document.querySelector('#header').getBoundingClientRect())});
+  }
+  return {texts: out, width: document.documentElement.clientWidth};
+})()
+"""

@@ -400,8 +400,11 @@ class Dashboard:
         # 10 s of the page's main thread went to that layout and repaint).
         self._div_particles = _html_model(self._particles_html(self._blank_png), width=w,
                                           height=h + 24, css_classes=["gv-particles"])
+        # no fixed height: where the readouts wrap into a second line (narrow
+        # windows, long settings labels) the panels below move down instead
+        # of being overlapped
         self._div_readouts = _html_model(self._readouts_html(None),
-                                         sizing_mode="stretch_width", height=30,
+                                         sizing_mode="stretch_width", min_height=30,
                                          css_classes=["gv-readouts"])
         self.p_particles = pn.pane.Bokeh(self._div_particles, sizing_mode="fixed",
                                          margin=(0, 5))
@@ -446,7 +449,10 @@ class Dashboard:
                                    css_classes=["gv-replay-bar"])
         main = pn.Column(
             self.p_alert, self.p_replay_bar, self.p_readouts,
-            pn.Row(self.p_kymo, self.p_particles, self.p_spectrum),
+            # the panels need ~950 px side by side: narrower, the spectrum
+            # wraps below the others instead of running off the page
+            pn.FlexBox(self.p_kymo, self.p_particles, self.p_spectrum, flex_wrap="wrap",
+                       sizing_mode="stretch_width"),
             sizing_mode="stretch_width")
         return pn.template.FastListTemplate(
             title=TITLE, sidebar=[sim_box, view_box, file_box], main=[main],

@@ -75,6 +75,13 @@ class KymographPlot:
         self.figure = hv.render(el, backend="bokeh")
         self.figure.output_backend = "canvas"  # see module docstring
         self.figure.css_classes = list(css_classes)
+        # past t = 10**4 the default five or six time labels of five digits
+        # and more run together in the 210 px wide frame: ask for four and
+        # let Bokeh drop any that would still overlap
+        from bokeh.models import NoOverlap
+        for axis in self.figure.xaxis:
+            axis.ticker.desired_num_ticks = 4
+            axis.major_label_policy = NoOverlap()
         self._renderer = self.figure.renderers[0]
         self._source = self._renderer.data_source
         self._cmap = self._renderer.glyph.color_mapper
@@ -119,7 +126,7 @@ class SpectrumPlot:
         el = (hv.Curve((f, [1.0, 1.0]), "f / f0", "S").opts(
                   logx=True, logy=True, width=width, height=height, color="#1f77b4",
                   line_width=1.2, xlabel="f / f0", ylabel="S(f), slab average",
-                  title="power spectrum of slab densities", **_NO_TOOLS)
+                  title="spectrum of slab densities", **_NO_TOOLS)
               * hv.Curve((f, [np.nan, np.nan]), "f / f0", "S").opts(
                   color="black", line_dash="dashed", line_width=2)
               * hv.Curve((f, [np.nan, np.nan]), "f / f0", "S").opts(
@@ -148,7 +155,7 @@ class SpectrumPlot:
         self._head([1.2], [1.0], [_wrap(note, 36)])
         self.figure.x_range.update(start=1.0, end=100.0)
         self.figure.y_range.update(start=0.1, end=10.0)
-        self.figure.title.text = "power spectrum of slab densities"
+        self.figure.title.text = "spectrum of slab densities"
 
     def update(self, res):
         """Draw a :func:`app.analysis.live_analysis` result."""
@@ -186,7 +193,8 @@ class SpectrumPlot:
         self._head([f[0] * 1.3], [lo * 1.5], [head])
         self.figure.x_range.update(start=f[0] / 1.3, end=f[-1] * 1.3)
         self.figure.y_range.update(start=lo / 3.0, end=hi * 6.0)
-        self.figure.title.text = f"power spectrum, {res['n_used']} samples"
+        # short enough for the frame at five-digit sample counts
+        self.figure.title.text = f"spectrum, {res['n_used']} samples"
         self.n_updates += 1
 
 
