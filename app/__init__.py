@@ -4,8 +4,12 @@ One module per job:
 
 - :mod:`app.server` -- the Panel server (offline resources, the cap on
   simulations, ``/granviz/status``);
-- :mod:`app.dashboard` -- one browser tab: widgets, readouts, the periodic
-  update (5 Hz);
+- :mod:`app.dashboard` -- one browser tab: what its widgets do, the
+  periodic update (5 Hz), saving, replay;
+- :mod:`app.choices` -- the menus (presets from ``sim.PRESETS``, St' grid,
+  hydrodynamics and its ``auto`` hook) and the URL arguments;
+- :mod:`app.widgets` -- the widgets, panels, message bar and page layout;
+- :mod:`app.replay` -- a run file's data for replay;
 - :mod:`app.plots` -- the kymograph and spectrum figures, updated in place;
 - :mod:`app.session` -- the threads behind a tab and the simulation cap;
 - :mod:`app.worker` -- the simulation thread (steps, samples, publishes);

@@ -111,8 +111,10 @@ class _Table:
     owning :class:`History` holds the lock.
     """
 
-    def __init__(self, columns, capacity=1024):
+    def __init__(self, columns, capacity=1024, limit=None):
         self._spec = dict(columns)
+        self.limit = limit
+        capacity = capacity if limit is None else max(1, min(capacity, limit))
         self._data = {k: np.zeros((capacity,) + tuple(s), dtype=d)
                       for k, (s, d) in self._spec.items()}
         self.n = 0
@@ -124,6 +126,10 @@ class _Table:
         cap = len(next(iter(self._data.values())))
         if self.n + m > cap:
             new_cap = max(2 * cap, self.n + m)
+            if self.limit is not None:
+                # never more than the rows kept: doubling past the limit
+                # would hold up to twice the history's memory for good
+                new_cap = max(min(new_cap, self.limit), self.n + m)
             for k, a in self._data.items():
                 b = np.zeros((new_cap,) + a.shape[1:], dtype=a.dtype)
                 b[:self.n] = a[:self.n]
@@ -149,6 +155,11 @@ class _Table:
     def column(self, name):
         return self._data[name][:self.n]
 
+    @property
+    def nbytes(self):
+        """Bytes of the allocated columns (rows held and room to grow)."""
+        return sum(a.nbytes for a in self._data.values())
+
 
 class History:
     """Samples and particle frames of one run (held by :class:`SnapshotBuffer`).
@@ -163,14 +174,14 @@ class History:
     need no more than 7 digits.
     """
 
-    def __init__(self, n=0, n_slabs=20, n_bins=80):
+    def __init__(self, n=0, n_slabs=20, n_bins=80, max_samples=None):
         self.n_particles = int(n)
         self.n_slabs = int(n_slabs)
         self.n_bins = int(n_bins)
         self.samples = _Table({
             "index": ((), np.int64), "step": ((), np.int64), "time": ((), np.float64),
             "slab": ((self.n_slabs,), np.float32), "kymo": ((self.n_bins,), np.float32),
-            "v_bar": ((), np.float64), "n_collisions": ((), np.int64)})
+            "v_bar": ((), np.float64), "n_collisions": ((), np.int64)}, limit=max_samples)
         self.frames = _Table({
             "index": ((), np.int64), "step": ((), np.int64), "time": ((), np.float64),
             "positions": ((self.n_particles, 3), np.float64),
@@ -202,7 +213,7 @@ class SnapshotBuffer:
         self._cond = threading.Condition(threading.Lock())
         self._version = 0
         self._snapshot = None
-        self._history = History()
+        self._history = History(max_samples=self.max_samples)
         self._generation = 0
 
     # -- writer side ---------------------------------------------------------
@@ -211,7 +222,7 @@ class SnapshotBuffer:
         """Start the history of a new run (drops the old one)."""
         with self._cond:
             self._generation = int(generation)
-            self._history = History(n, n_slabs, n_bins)
+            self._history = History(n, n_slabs, n_bins, max_samples=self.max_samples)
             self._version += 1
             self._cond.notify_all()
 
@@ -235,11 +246,18 @@ class SnapshotBuffer:
         with self._cond:
             h = self._history
             if samples is not None:
-                h.samples.extend(samples)
-                if h.samples.n > self.max_samples:
-                    k = h.samples.n - (3 * self.max_samples) // 4
-                    h.samples.drop_first(k)
+                m = len(samples["index"])
+                if h.samples.n + m > self.max_samples:
+                    # drop before appending, so the table never outgrows
+                    # max_samples; the rows kept are those of appending first
+                    k = h.samples.n + m - (3 * self.max_samples) // 4
+                    old = min(k, h.samples.n)
+                    h.samples.drop_first(old)
+                    if k > old:
+                        samples = {c: v[k - old:] for c, v in samples.items()}
                     h.n_dropped += k
+                h.samples.extend(samples)
+                if h.n_dropped and h.samples.n:
                     first = int(h.samples.column("index")[0])
                     nf = int(np.searchsorted(h.frames.column("index"), first))
                     h.frames.drop_first(nf)
@@ -275,6 +293,11 @@ class SnapshotBuffer:
         with self._cond:
             self._cond.wait_for(lambda: self._version > version, timeout=timeout)
             return self._snapshot
+
+    def nbytes(self):
+        """Bytes the history's arrays take now (allocated, not only filled)."""
+        with self._cond:
+            return self._history.samples.nbytes + self._history.frames.nbytes
 
     def counts(self):
         """(n_sample_rows, n_frame_rows, first_sample_index) held now."""

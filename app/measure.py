@@ -171,7 +171,7 @@ def measure(hydro="sd", n=30, st=10.0, seconds=8.0, rounds=3, n_latency=5, port=
         if verbose:
             print(*a, flush=True)
 
-    from .dashboard import resolve_hydro
+    from .choices import resolve_hydro
 
     # a level, or a menu entry such as 'auto' (the settings it picks)
     params = resolve_hydro(SimParams(st=st, n=n), hydro)

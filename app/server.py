@@ -7,23 +7,37 @@ design's only external resource, a Google Fonts style sheet, is removed
 Nothing is fetched from outside the server.
 
 Routes: ``/`` the dashboard; ``/granviz/status`` a JSON summary (slots in
-use, each run's time and steps/s) for monitoring and tests.
+use, each run's time and steps/s, the resident memory) for monitoring and tests.
 
 Sessions: Bokeh discards a session a few seconds after its tab closed
 (``unused_session_lifetime_ms``); Panel then calls the dashboard's
-``on_session_destroyed`` hook, which stops and joins its two threads and so
+``on_session_destroyed`` hook, which stops and joins its threads and so
 frees its simulation slot.
+
+Memory: a closed tab's Python objects (its Bokeh document, history, threads)
+are all freed, but glibc keeps the freed heap of the tab's threads in their
+malloc arenas, so the server's resident memory grew with every tab opened
+and closed. Shortly after a session is destroyed :func:`release_memory`
+runs a garbage collection and ``malloc_trim(0)``, which hands the free pages
+of every arena back to the kernel (glibc; elsewhere only the collection).
 """
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
+import gc
 import json
+import threading
 
 import panel as pn
 
+from .dashboard import Dashboard
 from .session import SimSlots
+from .widgets import local_fast_design
 
-__all__ = ["make_app", "serve", "local_fast_design", "StatusHandler"]
+__all__ = ["make_app", "serve", "local_fast_design", "StatusHandler", "release_memory",
+           "rss_mb"]
 
 #: Bokeh server settings: check for closed tabs every second and discard a
 #: session 5 s after its last connection closed (long enough for a slow
@@ -34,30 +48,65 @@ UNUSED_LIFETIME_MS = 5000
 #: Largest websocket message, hence largest uploaded run file, bytes.
 UPLOAD_LIMIT_BYTES = 256 * 1024 * 1024
 
-_DESIGN = None
+#: Seconds between a session's destruction and the memory release: Bokeh
+#: drops its document after the destroy hooks have run.
+RELEASE_DELAY_S = 1.0
+
+_release_lock = threading.Lock()
+_release_timer = None
 
 
-def local_fast_design():
-    """Panel's Fast design without its Google Fonts style sheet.
+def _malloc_trim():
+    name = ctypes.util.find_library("c")
+    try:
+        trim = ctypes.CDLL(name).malloc_trim
+    except (OSError, AttributeError, TypeError):  # not glibc
+        return False
+    trim.argtypes = [ctypes.c_size_t]
+    trim(0)
+    return True
 
-    The subclass keeps every other resource of :class:`panel.theme.Fast`;
-    its own JS module is named by its bundled path (a relative name would be
-    looked up under the subclass's name and not found).
+
+def release_memory():
+    """Collect garbage, then return free heap pages to the kernel.
+
+    Returns
+    -------
+    bool
+        True if ``malloc_trim`` ran (glibc).
     """
-    global _DESIGN
-    if _DESIGN is None:
-        from panel.io.resources import CDN_DIST
-        from panel.theme import Fast
+    gc.collect()
+    return _malloc_trim()
 
-        res = {k: v for k, v in Fast._resources.items() if k != "font"}
-        mods = dict(res.get("js_modules", {}))
-        if "fast-design" in mods and "//" not in mods["fast-design"]:
-            mods["fast-design"] = f"{CDN_DIST}bundled/fast/{mods['fast-design']}"
-        res["js_modules"] = mods
-        _DESIGN = type("LocalFast", (Fast,), {"_resources": res,
-                                              "__doc__": "Fast design, no web fonts."})
-    return _DESIGN
 
+def release_memory_soon(delay=RELEASE_DELAY_S):
+    """:func:`release_memory` in ``delay`` s on a timer thread (calls coalesce)."""
+    global _release_timer
+
+    def run():
+        global _release_timer
+        with _release_lock:
+            _release_timer = None
+        release_memory()
+
+    with _release_lock:
+        if _release_timer is None:
+            _release_timer = threading.Timer(delay, run)
+            _release_timer.name = "granviz-release-memory"
+            _release_timer.daemon = True
+            _release_timer.start()
+
+
+def rss_mb(pid="self"):
+    """Resident memory of a process (``/proc/PID/status``, Linux), MB; None elsewhere."""
+    try:
+        with open(f"/proc/{pid}/status") as fh:
+            for line in fh:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        return None
+    return None
 
 def thread_times():
     """Per thread of this process: seconds on a CPU and waiting for one.
@@ -97,6 +146,7 @@ def _status_handler_class():
             self.set_header("Cache-Control", "no-store")
             st = self.slots.status()
             st["thread_times_s"] = thread_times()
+            st["rss_mb"] = rss_mb()
             self.write(json.dumps(st, default=float))
 
     return StatusHandler
@@ -123,14 +173,14 @@ def make_app(slots, base_params=None, period_ms=200, max_fps=6.0, run_dir=None, 
     history : int, optional
         Samples each tab keeps in memory (see :class:`app.dashboard.Dashboard`).
     """
-    from .dashboard import Dashboard
-
     def app():
         args = dict(pn.state.session_args or {})
         dash = Dashboard(slots=slots, args=args, base_params=base_params,
                          period_ms=period_ms, max_fps=max_fps, run_dir=run_dir,
                          history=history)
-        return dash.servable()
+        view = dash.servable()
+        pn.state.on_session_destroyed(lambda _ctx: release_memory_soon())
+        return view
 
     return app
 

@@ -14,7 +14,8 @@ Loop order, per chunk of samples (the same grid as
     samples i+1 .. i+k: z (k, N), V-bar = -<v_z>, collision counts;
     positions and velocities of those with index % position_every == 0
     i += k                                    # sample i is at step i * sample_every
-    k = about CHUNK_SECONDS of stepping (1 .. MAX_CHUNK samples)
+    k = about CHUNK_SECONDS of stepping (1 .. MAX_CHUNK samples; under a
+        speed limit at most one publish interval of simulated time)
     every publish_interval seconds of wall time (or after a command):
         hand the raw samples and a new Snapshot to the recorder thread,
         which computes slab densities and kymograph rows (vectorised),
@@ -505,6 +506,12 @@ class SimWorker:
             self._i += k
             per = (now - t0) / k
             self._chunk = int(min(MAX_CHUNK, max(1, CHUNK_SECONDS / max(per, 1e-9))))
+            if self._speed_limit is not None:
+                # under a limit, no chunk runs ahead by more than a publish
+                # interval of simulated time (a fast run took 150 a/U0 per
+                # chunk and then stood still for seconds)
+                most = self._speed_limit * self._publish_interval / self._plan.dt_sample
+                self._chunk = int(max(1, min(self._chunk, most)))
             if now - self._last_publish >= self._publish_interval:
                 self._publish(force_snapshot=True)
                 if self._recorder.error is not None:

@@ -123,6 +123,27 @@ def test_full_history_drops_oldest_quarter_and_matching_frames():
     assert np.array_equal(buf.samples(since=60, upto=65)["index"], np.arange(60, 65))
 
 
+def test_a_full_history_never_allocates_more_rows_than_it_keeps():
+    """Appending past max_samples drops first: the table stays at max_samples
+    rows (growing by doubling, then appending, held twice that for good)."""
+    buf = SnapshotBuffer(max_samples=4096)
+    buf.reset(1, N, N_SLABS, N_BINS)
+    row_bytes = sum(a.itemsize * (a.size // len(a)) for k, a in _rows(0, 1).items())
+    for lo in range(0, 20000, 500):
+        buf.publish(_snap(lo + 499), _rows(lo, lo + 500))
+        n, _, first = buf.counts()
+        assert n <= 4096
+    assert first + n == 20000
+    assert buf.samples()["index"][-1] == 19999
+    frame_bytes = buf.nbytes() - 4096 * row_bytes
+    assert 0 <= frame_bytes <= 1024 * (8 * 3 + 2 * N * 3 * 8)
+    # a batch larger than the rows kept keeps its own newest rows
+    buf.publish(_snap(29999), _rows(20000, 30000))
+    s = buf.samples()
+    assert np.array_equal(s["index"], np.arange(30000 - 3072, 30000))
+    assert buf.nbytes() - frame_bytes == 4096 * row_bytes
+
+
 def test_reset_starts_an_empty_history_and_wait_times_out():
     buf = SnapshotBuffer()
     buf.reset(1, N, N_SLABS, N_BINS)

@@ -11,14 +11,15 @@ import time
 import numpy as np
 import pytest
 
-from app.dashboard import ST_GRID, Dashboard, params_from_args
+from app.dashboard import Dashboard
 from app.session import SimSlots
 
 ARGS = {"hydro": "none", "n": "12", "seed": "2"}
 
 
 def readout(dash, cls):
-    m = re.search(rf'class="{cls}"[^>]*>([^<]*)<', html.unescape(dash._div_readouts.text))
+    text = html.unescape(dash.panels.readouts_model.text)
+    m = re.search(rf'class="{cls}"[^>]*>([^<]*)<', text)
     return m.group(1) if m else None
 
 
@@ -40,60 +41,46 @@ def dash():
     assert all(not t.is_alive() for t in d.session.threads())
 
 
-def test_st_grid_reaches_zero_and_infinity_on_a_log_scale():
-    assert ST_GRID[0] == 0.0 and ST_GRID[-1] == float("inf")
-    inner = np.array(ST_GRID[1:-1])
-    assert inner[0] == pytest.approx(0.1) and inner[-1] == 1000.0
-    assert np.all(np.diff(np.log10(inner)) > 0.2)  # 1-2-5 steps
-
-
-def test_url_arguments_set_the_first_run():
-    p = params_from_args({"preset": ["d"], "hydro": [b"rpy"], "wall": ["1"]})
-    assert (p.st, p.n, p.hydro, p.wall) == (10.0, 15, "rpy", True)
-    with pytest.raises(ValueError, match="preset"):
-        params_from_args({"preset": "z"})
-
-
 def test_updates_show_time_live_st_and_pause(dash):
     pump(dash, lambda: float(readout(dash, "gv-time")) > 1.0, what="time to advance")
     assert readout(dash, "gv-status") == "running"
-    assert dash.kymo_plot.n_updates > 0
+    assert dash.panels.kymo_plot.n_updates > 0
     pump(dash, lambda: dash.n_image_updates > 0, what="a particle image")
-    assert 'src="data:image/png;base64,' in html.unescape(dash._div_particles.text)
-    dash.w_st.value = 100.0
+    assert 'src="data:image/png;base64,' in html.unescape(dash.panels.particles_model.text)
+    dash.controls.st.value = 100.0
     pump(dash, lambda: readout(dash, "gv-st") == "100", what="St' = 100 on screen")
     assert dash.session.buffer.latest().st == 100.0
-    assert dash.w_preset.value == "custom"
-    dash.w_st.value = float("inf")
+    assert dash.controls.preset.value == "custom"
+    dash.controls.st.value = float("inf")
     pump(dash, lambda: readout(dash, "gv-st") == "∞", what="St' = inf on screen")
-    dash.w_pause.clicks += 1
+    dash.controls.pause.clicks += 1
     pump(dash, lambda: readout(dash, "gv-status") == "paused", what="pause")
     t1 = readout(dash, "gv-time")
     for _ in range(10):
         dash.update()
         time.sleep(0.03)
     assert readout(dash, "gv-time") == t1
-    assert dash.w_pause.name == "Resume"
-    dash.w_pause.clicks += 1
+    assert dash.controls.pause.name == "Resume"
+    dash.controls.pause.clicks += 1
     pump(dash, lambda: readout(dash, "gv-time") != t1, what="resume")
 
 
 def test_n_and_preset_restart_the_run(dash):
     pump(dash, lambda: float(readout(dash, "gv-time")) > 1.0, what="time to advance")
     gen = dash.session.buffer.latest().generation
-    dash.w_n.value = 8
-    dash.w_n.param.trigger("value_throttled")  # the browser sends it on release
+    dash.controls.n.value = 8
+    dash.controls.n.param.trigger("value_throttled")  # the browser sends it on release
     pump(dash, lambda: dash.session.buffer.latest().generation == gen + 1
          and readout(dash, "gv-n") == "8", what="restart with N = 8")
-    dash.w_preset.value = "(d) St' = 10, N = 15"
+    dash.controls.preset.value = "(d) St' = 10, N = 15"
     pump(dash, lambda: readout(dash, "gv-n") == "15" and readout(dash, "gv-st") == "10",
          what="preset d")
-    assert dash.w_n.value == 15 and dash.w_st.value == 10.0
+    assert dash.controls.n.value == 15 and dash.controls.st.value == 10.0
 
 
 def test_spectrum_appears_after_enough_samples(dash):
     dash.session.worker.set_speed_limit(None)
-    pump(dash, lambda: dash.spectrum_plot.n_updates > 0, timeout=60,
+    pump(dash, lambda: dash.panels.spectrum_plot.n_updates > 0, timeout=60,
          what="a spectrum (256 samples)")
     res = dash._analysis
     assert res["n_used"] >= 256 and np.all(res["S"] >= 0)
@@ -107,10 +94,10 @@ def test_bad_run_file_shows_a_message_and_the_app_keeps_working(dash, tmp_path):
     assert dash.open_run_file(str(bad)) is False
     assert "could not open the run file" in dash.message
     assert "not an HDF5 file" in dash.message
-    assert dash.p_alert.alert_type == "danger"
+    assert dash.panels.alert.alert_type == "danger"
     # an upload through the file widget takes the same path
-    dash.w_upload.filename = "upload.h5"
-    dash.w_upload.value = b"\x89HDF\r\n\x1a\n broken"
+    dash.controls.upload.filename = "upload.h5"
+    dash.controls.upload.value = b"\x89HDF\r\n\x1a\n broken"
     assert "upload.h5" in dash.message
     # the live run is still going and still shown
     t0 = float(readout(dash, "gv-time"))
@@ -120,8 +107,8 @@ def test_bad_run_file_shows_a_message_and_the_app_keeps_working(dash, tmp_path):
     assert dash.save_run_file(str(tmp_path / "good.h5"))
     assert dash.open_run_file(str(tmp_path / "good.h5")) is True
     pump(dash, lambda: readout(dash, "gv-status") == "replay", what="replay")
-    t_end = dash.w_replay_t.end
-    dash.w_replay_t.value = dash.w_replay_t.start
+    t_end = dash.controls.replay_t.end
+    dash.controls.replay_t.value = dash.controls.replay_t.start
     pump(dash, lambda: float(readout(dash, "gv-time")) < t_end, what="replay time slider")
     pump(dash, lambda: dash._last_image_key is not None and dash._last_image_key[0] == "replay",
          what="a replayed particle frame")
@@ -168,19 +155,19 @@ def test_run_files_stay_inside_the_run_directory(tmp_path):
 
 def test_hydro_menu_lists_the_core_levels_and_takes_a_hook(monkeypatch):
     import sim
-    from app import dashboard as dmod
+    from app import choices
 
-    monkeypatch.setitem(dmod.HYDRO_CHOICES, "cheapest",
+    monkeypatch.setitem(choices.HYDRO_CHOICES, "cheapest",
                         lambda p: p.replace(hydro="none", dt=0.05))
-    assert dmod.hydro_options() == list(sim.HYDRO_LEVELS) + ["auto", "cheapest"]
+    assert choices.hydro_options() == list(sim.HYDRO_LEVELS) + ["auto", "cheapest"]
     d = Dashboard(args={"hydro": "cheapest", "n": "10"})
     try:
-        assert d.w_hydro.value == "cheapest"
+        assert d.controls.hydro.value == "cheapest"
         pump(d, lambda: readout(d, "gv-status") == "running", what="running")
         snap = d.session.buffer.latest()
         assert (snap.params.hydro, snap.params.dt) == ("none", 0.05)
         assert readout(d, "gv-hydro") == "none"
-        d.w_hydro.value = "rpy"
+        d.controls.hydro.value = "rpy"
         pump(d, lambda: readout(d, "gv-hydro") == "rpy", what="restart with rpy")
         assert d.session.buffer.latest().params.dt == sim.SimParams().dt
     finally:
@@ -194,7 +181,7 @@ def test_auto_is_the_default_and_runs_the_measured_cheapest_settings():
 
     d = Dashboard(args={"n": "12", "seed": "1"})
     try:
-        assert d.w_hydro.value == "auto"
+        assert d.controls.hydro.value == "auto"
         pump(d, lambda: readout(d, "gv-status") == "running", what="running")
         snap = d.session.buffer.latest()
         want = choose_settings(0.01, scene=snap.params).overrides

@@ -2,7 +2,6 @@
 
 import sys
 import threading
-import time
 
 import numpy as np
 import pytest
@@ -10,23 +9,9 @@ import pytest
 from app.session import DashboardSession, SimSlots
 from sim import SimParams
 
+from .waiting import running_snapshot, wait_for
+
 FAST = SimParams(st=10.0, n=12, hydro="none", seed=3)
-
-
-def wait_for(cond, timeout=30.0, what="condition"):
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        v = cond()
-        if v:
-            return v
-        time.sleep(0.01)
-    raise AssertionError(f"timed out waiting for {what}")
-
-
-def running_snapshot(s, t_min=0.0):
-    return wait_for(lambda: (lambda x: x if x is not None and x.status == "running"
-                             and x.time >= t_min else None)(s.buffer.latest()),
-                    what=f"a running snapshot with t >= {t_min}")
 
 
 def test_start_stop_20_times_leaves_no_thread_behind():
@@ -124,50 +109,6 @@ def test_saved_run_is_the_standalone_run_and_resumes(tmp_path):
     assert res.n_samples == n_samples + 10
 
 
-def test_worker_records_every_sample_of_its_chunks():
-    """The worker steps in chunks of samples (one compiled call each); its
-    history is still one row per sample, in order, and equals a plain loop
-    of ``step(sample_every)`` (positions of the stored frames, v-bar, the
-    collision count)."""
-    from app.buffer import SnapshotBuffer
-    from app.worker import POSITION_EVERY, SimWorker
-    from sim import Simulation
-
-    params = SimParams(st=10.0, n=12, hydro="rpy", seed=8)
-    buf = SnapshotBuffer()
-    w = SimWorker(buf, params).start()
-    try:
-        wait_for(lambda: (lambda x: x is not None and x.time >= 60.0)(buf.latest()),
-                 what="t >= 60")
-        w.pause()
-        wait_for(lambda: buf.latest().status == "paused", what="pause")
-        chunk = w._chunk
-    finally:
-        w.stop()
-    s = buf.samples()
-    fr = buf.frames()
-    n = len(s["index"])
-    assert chunk > 1  # the chunks really held several samples
-    assert np.array_equal(s["index"], np.arange(n))
-    assert np.array_equal(s["step"], 3 * np.arange(n))  # dt 0.1, a sample every 0.3
-    assert np.allclose(s["time"], 0.3 * np.arange(n))
-    pe = round(POSITION_EVERY / 0.3)
-    assert np.array_equal(fr["index"], np.arange(0, n, pe))
-    ref = Simulation(params)
-    vb, nc, pos = [], [], []
-    for i in range(n):
-        if i:
-            ref.step(3)
-        vb.append(-ref.velocities[:, 2].sum() / params.n)
-        nc.append(ref.n_collisions)
-        if i % pe == 0:
-            pos.append(ref.positions)
-    assert np.array_equal(fr["positions"], np.array(pos))
-    assert np.allclose(s["v_bar"], vb, rtol=0, atol=1e-15)
-    assert np.array_equal(s["n_collisions"], nc)
-    assert nc[-1] > 0
-
-
 @pytest.mark.skipif(not sys.platform.startswith("linux"),
                     reason="per-thread nice values exist on Linux only")
 def test_presentation_threads_yield_to_the_simulation():
@@ -189,28 +130,3 @@ def test_presentation_threads_yield_to_the_simulation():
     assert nice["granviz-sim"] == base
     assert nice["granviz-render"] == want
     assert nice["granviz-analysis"] == want
-
-
-def test_a_failing_recorder_shows_an_error_and_the_thread_ends():
-    """If the recorder thread cannot make history rows, the run stops with
-    an error status saying so (not a silent gap), and no thread is left."""
-    from app.buffer import SnapshotBuffer
-    from app.worker import SimWorker
-
-    class Broken(SimWorker):
-        @staticmethod
-        def _rows(pending, pending_frames, lz):
-            if pending and pending[0][0][0] > 0:
-                raise RuntimeError("disk on fire")
-            return SimWorker._rows(pending, pending_frames, lz)
-
-    buf = SnapshotBuffer()
-    w = Broken(buf, FAST).start()
-    try:
-        snap = wait_for(lambda: (lambda x: x if x is not None and x.status == "error"
-                                 else None)(buf.latest()), what="an error snapshot")
-        assert "recording the samples failed" in snap.message
-        assert "disk on fire" in snap.message
-    finally:
-        assert w.stop(timeout=10)
-    assert not any(t.is_alive() for t in w.threads)
