@@ -1,7 +1,7 @@
 """Running analysis for the dashboard: spectrum, alpha, V-bar and V_c so far.
 
-The dashboard redoes the paper's analysis (Ichiki 1995, sec. 3; DESIGN.md
-"Diagnostics") on the samples taken since St' last changed, as they come in:
+The dashboard redoes the paper's analysis (Ichiki 1995, sec. 3) on the
+samples taken since St' last changed, as they come in:
 
 - the slab-averaged power spectrum of the largest power of two of samples
   available (at most the paper's 16384; :func:`granviz.spectra.slab_spectrum`);

@@ -16,6 +16,11 @@ headless Chromium (Playwright) and reports
 - **slider latency**: from a key press on the St' slider to the new St'
   readout on the page, and to the next particle image after it.
 
+``python -m app.measure --memory [--tabs 2] [--seconds 60]`` measures the
+server's resident memory instead: with no tab open, with ``--tabs`` tabs of
+the default run (until their history is full), and after closing them
+(:func:`tab_memory`).
+
 The browser helpers live in :mod:`app.browser`.
 """
 
@@ -296,6 +301,74 @@ def measure(hydro="sd", n=30, st=10.0, seconds=8.0, rounds=3, n_latency=5, port=
     return out
 
 
+def tab_memory(url="/", tabs=2, seconds=60.0, port=None, verbose=True):
+    """Resident memory of ``granviz serve`` without tabs, with ``tabs`` running, after.
+
+    One tab is opened and closed first, so that the libraries every tab
+    loads (numba kernels, VTK, Bokeh) are in the baseline. Then ``tabs``
+    tabs of ``url`` run for ``seconds`` (or until their history is full),
+    and are closed again. RSS from ``/granviz/status`` (``/proc``).
+
+    Returns
+    -------
+    dict
+        ``rss_no_tab_mb``, ``rss_tabs_mb``, ``rss_after_mb``, ``per_tab_mb``,
+        ``history_mb`` (each tab's history arrays) and ``n_samples``.
+    """
+    from playwright.sync_api import sync_playwright
+
+    def say(*a):
+        if verbose:
+            print(*a, flush=True)
+
+    def settled():
+        t0 = time.monotonic()
+        while status(port)["running"] > 0 and time.monotonic() - t0 < 60:
+            time.sleep(0.2)
+        time.sleep(2.0)  # the server releases memory 1 s after a session ends
+        return status(port)["rss_mb"]
+
+    def open_tab(browser):
+        page = browser.new_page(viewport={"width": 1280, "height": 800})
+        page.add_init_script(DEEP_JS)
+        page.goto(f"http://127.0.0.1:{port}{url}")
+        page.wait_for_function(f"{deep_text_js('.gv-status')} === 'running'", timeout=120000)
+        return page
+
+    port = port or free_port()
+    srv = start_server(port, max_sims=tabs)
+    out = {"url": url, "tabs": tabs}
+    try:
+        with sync_playwright() as pw:
+            browser = launch_browser(pw)
+            open_tab(browser).close()
+            out["rss_no_tab_mb"] = settled()
+            pages = [open_tab(browser) for _ in range(tabs)]
+            t0 = time.monotonic()
+            while time.monotonic() - t0 < seconds:
+                runs = status(port)["runs"]
+                if runs and all(r["n_samples"] > 2 ** 17 for r in runs):
+                    break
+                time.sleep(1.0)
+            st = status(port)
+            out["rss_tabs_mb"] = st["rss_mb"]
+            out["history_mb"] = [r["history_mb"] for r in st["runs"]]
+            out["n_samples"] = [r["n_samples"] for r in st["runs"]]
+            for p in pages:
+                p.close()
+            out["rss_after_mb"] = settled()
+            browser.close()
+    finally:
+        stop_server(srv)
+    out["per_tab_mb"] = (out["rss_tabs_mb"] - out["rss_no_tab_mb"]) / tabs
+    say(f"granviz serve RSS: {out['rss_no_tab_mb']:.0f} MB with no tab open (one opened and "
+        f"closed before), {out['rss_tabs_mb']:.0f} MB with {tabs} tabs of {url} "
+        f"(samples {out['n_samples']}), {out['rss_after_mb']:.0f} MB after closing them: "
+        f"{out['per_tab_mb']:.0f} MB per tab, of which history "
+        + ", ".join(f"{h:.0f}" for h in out["history_mb"]) + " MB")
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--hydro", default=None,
@@ -306,10 +379,18 @@ def main(argv=None):
     ap.add_argument("--seconds", type=float, default=8.0, help="length of a window, s")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--json", metavar="FILE", help="also write the numbers as JSON")
+    ap.add_argument("--memory", action="store_true",
+                    help="measure the server's memory per tab instead (--tabs tabs of the "
+                         "default run for --seconds, or until their history is full)")
+    ap.add_argument("--tabs", type=int, default=2)
     a = ap.parse_args(argv)
     from sim import SimParams
-    hydro = a.hydro or SimParams().hydro
-    res = measure(hydro=hydro, n=a.n, st=a.st, seconds=a.seconds, rounds=a.rounds)
+    if a.memory:
+        url = "/" if a.hydro is None else f"/?hydro={a.hydro}"
+        res = tab_memory(url, tabs=a.tabs, seconds=a.seconds)
+    else:
+        hydro = a.hydro or SimParams().hydro
+        res = measure(hydro=hydro, n=a.n, st=a.st, seconds=a.seconds, rounds=a.rounds)
     if a.json:
         with open(a.json, "w") as fh:
             json.dump(res, fh, indent=1, default=float)

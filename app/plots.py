@@ -6,7 +6,7 @@ rendered once into a Bokeh figure with :func:`holoviews.render`, and then
 updated in place by replacing the data of its Bokeh data sources and the
 limits of its ranges. Streaming through a HoloViews ``DynamicMap`` would
 rebuild the element and re-run HoloViews' plotting pipeline on every
-update (measured here at 10-40 ms per update and plot, most of it holding
+update (tens of ms per update and plot, most of it holding
 the GIL the simulation thread needs); a data-source update costs about a
 millisecond.
 

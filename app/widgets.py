@@ -7,9 +7,9 @@ Fast list template. What happens when a widget changes is wired by
 :class:`app.dashboard.Dashboard`.
 
 The two panels that change on every refresh (readouts, particle image) are
-bare HTML models (Panel's, set directly): setting their text costs ~0.1 ms
-on the server, where a Panel HTML/PNG pane costs ~5 ms of parameter
-machinery, and in the browser their view only replaces its innerHTML, where
+bare HTML models (Panel's, set directly): setting their text costs the
+server a small fraction of what a Panel HTML/PNG pane's parameter machinery
+does, and in the browser their view only replaces its innerHTML, where
 a Bokeh ``Div`` re-renders and lays out the whole document, plots included,
 on every change.
 

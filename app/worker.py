@@ -24,12 +24,9 @@ Loop order, per chunk of samples (the same grid as
 The chunk is one call that holds the GIL only on the way in and out
 (:mod:`sim.stepper`), no Python runs per sample, and the bookkeeping runs
 on the recorder thread (at the presentation threads' lower priority): the
-simulation thread spends its time stepping. Measured with
-``python -m app.measure --seconds 6 --rounds 8`` (N = 30, 2 cores shared
-with the browser, the same steps replayed stand-alone): the simulation in
-the dashboard runs at a median 0.88 of a bare step loop's speed with
-``--hydro sd`` and 0.85 with ``--hydro auto`` (before this design: 0.59-0.75
-and 0.67).
+simulation thread spends its time stepping. How close the dashboard's
+simulation comes to a bare step loop is measured by ``python -m app.measure``
+(figures in the README).
 
 Sample 0 is the initial configuration, as in run files.
 
@@ -54,7 +51,7 @@ from .threads import lower_this_thread
 
 __all__ = ["SimWorker", "SaveData", "DT_SAMPLE", "POSITION_EVERY", "N_SLABS", "N_BINS"]
 
-#: Sampling interval of the observables, a/U0 (the paper's, DESIGN.md).
+#: Sampling interval of the observables, a/U0 (the paper's, Ichiki 1995).
 DT_SAMPLE = 0.3
 #: Interval of stored particle frames, a/U0 (as ``granviz run``).
 POSITION_EVERY = 1.5

@@ -25,7 +25,7 @@ pytestmark = [
 CYCLES = 100
 BASELINE_AFTER = 10
 IN_FLIGHT = 3
-#: The growth the issue allows from the level after the first 10 tabs, MB.
+#: The growth allowed from the level after the first 10 tabs, MB.
 MAX_GROWTH_MB = 300.0
 #: A cheap run per tab (4 spheres, no hydrodynamics, 10 a/U0 per s) with all
 #: of a tab's parts: simulation, recorder, render and analysis threads, the

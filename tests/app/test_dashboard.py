@@ -175,7 +175,7 @@ def test_hydro_menu_lists_the_core_levels_and_takes_a_hook(monkeypatch):
 
 
 def test_auto_is_the_default_and_runs_the_measured_cheapest_settings():
-    # issue 5: the dashboard starts with `auto`, the cheapest measured
+    # the dashboard starts with `auto`, the cheapest measured
     # settings within 1 % on V-bar (granviz.fidelity), and shows them
     from granviz.fidelity import choose_settings
 
