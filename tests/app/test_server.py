@@ -68,5 +68,7 @@ def test_status_page_of_a_served_dashboard(tmp_path):
         assert isinstance(st["thread_times_s"], dict)
     finally:
         server.stop()
+        server.join(10)
+    assert not server.is_alive()
     with pytest.raises(ValueError, match="is not a directory"):
         serve(port=port, threaded=True, run_dir=tmp_path / "missing", verbose=False)
