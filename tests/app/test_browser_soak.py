@@ -5,7 +5,7 @@ simulation runs (the page shows its status), and the tab closes, three tabs
 in flight at a time. After the first 10 and after all 100, once every
 session was discarded and its simulation slot freed, the server's resident
 memory (``/granviz/status``, from ``/proc``) may have grown by at most
-300 MB.
+:data:`MAX_GROWTH_MB`.
 """
 
 import time
@@ -25,8 +25,11 @@ pytestmark = [
 CYCLES = 100
 BASELINE_AFTER = 10
 IN_FLIGHT = 3
-#: The growth allowed from the level after the first 10 tabs, MB.
-MAX_GROWTH_MB = 300.0
+#: The growth allowed from the level after the first 10 tabs, MB. The target
+#: is 300 MB; measured with this test: +20 and +41 MB (two runs), and +269 MB
+#: with the server's memory release after a session (app.server) disabled,
+#: so 150 MB still tells the two apart.
+MAX_GROWTH_MB = 150.0
 #: A cheap run per tab (4 spheres, no hydrodynamics, 10 a/U0 per s) with all
 #: of a tab's parts: simulation, recorder, render and analysis threads, the
 #: Bokeh document, the history.
@@ -44,7 +47,7 @@ def settled_rss(port, timeout=60.0):
 
 
 @pytest.mark.timeout(600)
-def test_100_tabs_opened_and_closed_keep_rss_within_300_mb():
+def test_100_tabs_opened_and_closed_keep_rss_level():
     from playwright.sync_api import sync_playwright
 
     port = free_port()
