@@ -63,6 +63,10 @@ N_BINS = 80
 #: long), and the most samples in one call.
 CHUNK_SECONDS = 0.01
 MAX_CHUNK = 512
+#: Most publications queued for the recorder before the simulation thread
+#: waits for it (2 s of publications at the default interval): a recorder
+#: that cannot keep up must not pile up raw samples without bound.
+MAX_BACKLOG = 40
 SLAB_RULE = "count"
 KYMO_RULE = "volume"
 
@@ -118,6 +122,10 @@ class _Recorder:
     def flush(self):
         """Wait until every job submitted so far has run."""
         self._q.join()
+
+    def backlog(self):
+        """Jobs waiting to run (approximate)."""
+        return self._q.qsize()
 
     def close(self, timeout=10.0):
         """Run what is queued, then end the thread and join it."""
@@ -324,14 +332,16 @@ class SimWorker:
             return
         idx = np.arange(first, first + k)
         vz = res["velocities"][:, :, 2]
+        # copies, not views: a view keeps the chunk's whole (k, N, 3) position
+        # and velocity arrays alive for as long as the job waits for the recorder
         self._pending.append((idx, res["step"], idx * self._plan.dt_sample,
-                              res["positions"][:, :, 2], -vz.sum(axis=1) / vz.shape[1],
+                              res["positions"][:, :, 2].copy(), -vz.sum(axis=1) / vz.shape[1],
                               res["n_collisions"]))
         pe = self._plan.position_every
         for j in np.flatnonzero(idx % pe == 0):
             self._pending_frames.append((int(idx[j]), int(res["step"][j]), float(idx[j])
-                                         * self._plan.dt_sample, res["positions"][j],
-                                         res["velocities"][j]))
+                                         * self._plan.dt_sample, res["positions"][j].copy(),
+                                         res["velocities"][j].copy()))
 
     @staticmethod
     def _rows(pending, pending_frames, lz):
@@ -382,6 +392,10 @@ class SimWorker:
                 dt_sample=self._plan.dt_sample, wall_clock=now)
         self._recorder.submit(self._record, pending, pending_frames,
                               self._lz, snap)
+        if self._recorder.backlog() > MAX_BACKLOG:
+            # the recorder (at a lower priority) fell behind: wait for it
+            # rather than queue raw samples without bound
+            self._recorder.flush()
         self._last_publish = now
 
     def _step_rate(self, now):

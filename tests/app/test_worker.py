@@ -124,3 +124,35 @@ def test_pause_stops_time_and_a_restart_starts_a_new_generation():
 def test_params_summary_names_every_choice():
     line = params_summary(SimParams(st=float("inf"), n=7, hydro="rpy", wall=True, seed=2))
     assert line == "St' = inf, N = 7, hydro = rpy, wall = on, seed = 2"
+
+
+def test_a_slow_recorder_holds_the_simulation_back_instead_of_queueing_without_bound():
+    """When the recorder falls behind, the simulation thread waits for it:
+    the queue of raw samples stays bounded and no sample is lost."""
+    import time
+
+    from app.worker import MAX_BACKLOG
+
+    class Slow(SimWorker):
+        @staticmethod
+        def _rows(pending, pending_frames, lz):
+            time.sleep(0.2)  # 4x the publish interval: the queue would grow
+            return SimWorker._rows(pending, pending_frames, lz)
+
+    buf = SnapshotBuffer()
+    w = Slow(buf, FAST).start()
+    most = 0
+    try:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 12.0:
+            most = max(most, w._recorder.backlog())
+            time.sleep(0.01)
+        w.pause()
+        wait_for(lambda: buf.latest() is not None and buf.latest().status == "paused",
+                 timeout=60, what="pause")
+    finally:
+        assert w.stop(timeout=60)
+    assert MAX_BACKLOG // 2 < most <= MAX_BACKLOG + 1  # it did fill, up to the bound
+    idx = buf.samples()["index"]
+    assert np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx)))  # no gap
+    assert idx[-1] == buf.latest().n_samples - 1                      # none left behind
