@@ -323,10 +323,10 @@ def tab_memory(url="/", tabs=2, seconds=60.0, port=None, verbose=True):
 
     def settled():
         t0 = time.monotonic()
-        while status(port)["running"] > 0 and time.monotonic() - t0 < 60:
+        while status(port, timeout=30)["running"] > 0 and time.monotonic() - t0 < 60:
             time.sleep(0.2)
         time.sleep(2.0)  # the server releases memory 1 s after a session ends
-        return status(port)["rss_mb"]
+        return status(port, timeout=30)["rss_mb"]
 
     def open_tab(browser):
         page = browser.new_page(viewport={"width": 1280, "height": 800})
@@ -346,11 +346,11 @@ def tab_memory(url="/", tabs=2, seconds=60.0, port=None, verbose=True):
             pages = [open_tab(browser) for _ in range(tabs)]
             t0 = time.monotonic()
             while time.monotonic() - t0 < seconds:
-                runs = status(port)["runs"]
+                runs = status(port, timeout=30)["runs"]
                 if runs and all(r["n_samples"] > 2 ** 17 for r in runs):
                     break
                 time.sleep(1.0)
-            st = status(port)
+            st = status(port, timeout=30)
             out["rss_tabs_mb"] = st["rss_mb"]
             out["history_mb"] = [r["history_mb"] for r in st["runs"]]
             out["n_samples"] = [r["n_samples"] for r in st["runs"]]

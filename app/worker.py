@@ -392,10 +392,12 @@ class SimWorker:
                 dt_sample=self._plan.dt_sample, wall_clock=now)
         self._recorder.submit(self._record, pending, pending_frames,
                               self._lz, snap)
+        # the recorder (at a lower priority) fell behind: wait until it has
+        # caught up halfway rather than queue raw samples without bound; a
+        # stop ends the wait at once
         if self._recorder.backlog() > MAX_BACKLOG:
-            # the recorder (at a lower priority) fell behind: wait for it
-            # rather than queue raw samples without bound
-            self._recorder.flush()
+            while self._recorder.backlog() > MAX_BACKLOG // 2 and not self._stop.is_set():
+                self._stop.wait(0.005)
         self._last_publish = now
 
     def _step_rate(self, now):
