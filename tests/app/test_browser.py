@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from granviz.cli.browser import (DEEP_JS, IMG_READY_JS, IMG_SRC_JS, chromium_available, deep_text_js,
-                         free_port, launch_browser, start_server, status, stop_server)
+                         free_port, start_server, status, stop_server)
 
 pytestmark = [
     pytest.mark.browser,
@@ -28,16 +28,6 @@ def server():
     proc = start_server(port, max_sims=2)
     yield port
     stop_server(proc)
-
-
-@pytest.fixture(scope="module")
-def browser():
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as pw:
-        b = launch_browser(pw)
-        yield b
-        b.close()
 
 
 @pytest.fixture

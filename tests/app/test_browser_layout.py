@@ -18,7 +18,7 @@ import itertools
 import pytest
 
 from granviz.cli.browser import (CANVAS_TEXT_JS, DEEP_JS, LAYOUT_BOXES_JS, chromium_available,
-                         deep_text_js, free_port, launch_browser, start_server, stop_server)
+                         deep_text_js, free_port, start_server, stop_server)
 
 pytestmark = [
     pytest.mark.browser,
@@ -53,16 +53,6 @@ def served(tmp_path_factory):
     proc = start_server(port, max_sims=2, run_dir=run_dir)
     yield port
     stop_server(proc)
-
-
-@pytest.fixture(scope="module")
-def browser():
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as pw:
-        b = launch_browser(pw)
-        yield b
-        b.close()
 
 
 def overlap(a, b):
