@@ -163,11 +163,10 @@ def ensure_run(params, t_end, path, *, progress_fn=None, grid=None,
     every = max(1, int(round(grid.flush_every / grid.dt_sample)))
 
     def callback(sim, i):
-        if i % every == 0:
+        if progress_fn is not None and i % every == 0:
             progress_fn(i * grid.dt_sample)
 
-    # without a progress function the loop steps in chunks (no callback)
-    kw = dict(grid=grid, progress=False, callback=None if progress_fn is None else callback)
+    kw = dict(grid=grid, progress=False, callback=callback)
     res = None
     if resume:
         try:

@@ -98,7 +98,13 @@ def test_sweep_survives_a_killed_worker(tmp_path):
                         snap = {p: _digest(out / p) for p in done}
                         pid = client.run(os.getpid, workers=owner)[owner[0]]
                         os.kill(pid, signal.SIGKILL)
-                        killed.update(pid=pid, file=name, snapshot=snap)
+                        time.sleep(0.3)  # the process is gone: its file can no longer change
+                        if not os.path.exists(out / name):
+                            # the run was cut mid-way (a task that finished between the
+                            # look and the kill renamed its file: then try another run)
+                            killed.update(pid=pid, file=name, snapshot=snap)
+                        else:
+                            first_seen.pop(name + ".part", None)
                 time.sleep(0.02)
 
         threading.Thread(target=killer, daemon=True).start()
