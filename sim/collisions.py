@@ -22,9 +22,12 @@ vector between the centres, u_n the approach speed):
 - Resting (finite St' > 0, ``rest_speed`` > 0): a contact whose rebound
   e u_n would be slower than ``rest_speed``, or a pair's second contact
   within one step, joins the resting pairs instead. Their normal relative
-  velocities are held by projected Gauss-Seidel (:func:`_hold_resting`) on
-  v and on v_t, so the exact relaxation keeps them; the event search skips
-  them, and a pair that no longer touches (gap > REST_GAP) is let go.
+  velocities are held on v and on v_t (:func:`_hold_resting`) by the exact
+  projection of each resting cluster (the contact LCP, by projected
+  Gauss-Seidel and, where that does not converge, by block principal
+  pivoting), so the exact relaxation keeps them; the event search skips
+  them, a pair whose unconstrained motion separates it is let go by the
+  projection (zero impulse) and leaves the list once its gap exceeds REST_GAP.
 - St' = 0 (no inertia, v = v_t): a contact constraint removes the
   approaching normal relative velocity (both spheres take the mean normal
   velocity; against the wall the normal component is removed).
@@ -56,8 +59,8 @@ REPAIR_DEPTH = 1e-10
 REST_GAP = 1e-6
 #: PGS tolerance on the normal relative velocity of resting pairs (U0)
 REST_TOL = 1e-10
-#: sweep cap of the resting projection
-REST_SWEEPS = 1000
+#: Gauss-Seidel sweeps of a resting cluster before its exact (direct) solve
+REST_SWEEPS = 200
 #: resting partners a sphere can have (6 touch an equal sphere in the plane)
 REST_MARKS = 8
 #: earlier partners remembered per sphere within a step (the repeat rule)
@@ -397,14 +400,6 @@ def _resolve_e(xz, v, wall, i, j, lx, lz, e):
 
 
 @njit(cache=True)
-def _in_rest(rest, n_rest, i, j):
-    for c in range(n_rest):
-        if rest[c, 0] == i and rest[c, 1] == j:
-            return True
-    return False
-
-
-@njit(cache=True)
 def _partners(rest, n_rest, i):
     k = 0
     for c in range(n_rest):
@@ -587,24 +582,12 @@ def _kinetic(v):
 
 
 @njit(cache=True)
-def _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz, dt, rmark, rcount):
-    """Resting constraints on v and on vtc (from vt); marks the pairs they hold.
+def _rest_rows(xz, wall, rest, n_rest, lx, lz, dt):
+    """Contact rows of the resting pairs: i, j, unit normal (from j to i) and bound b.
 
-    Every resting pair's normal relative velocity u is kept >= b by
-    projected Gauss-Seidel (:func:`_pgs`), b = -h / dt for a surface gap
-    h >= 0 (a pair a little apart may close its gap but not overshoot it
-    within the step: no projection is more than dt apart) and b =
-    min(-h / dt, REST_TOL) for an overlap, which the tolerance leaves
-    (b <= REST_TOL keeps the bounds feasible to within the tolerance: a
-    rigid motion satisfies b <= 0).
-    Constraining v_t as well makes the relaxation St' dv/dt = P v_t - v
-    keep the constraint with the normals held: v(tau) is a convex
-    combination of v and P v_t, both of which satisfy it, so the exact
-    update of :mod:`sim.integrate` still applies and the gap stays >= 0.
-    Only the pairs both projections satisfy to REST_TOL enter ``rmark``
-    (skipped by the event search); a pair the sweep cap leaves violated is
-    found by the event search like any other. Returns the kinetic energy
-    the projection of v removed (per sphere mass, U0^2).
+    b = -h / dt for a surface gap h >= 0 (the pair may close its gap within
+    the step but not overshoot it) and b = min(-h / dt, REST_TOL) for an
+    overlap (a rigid motion, u = 0, stays feasible to the tolerance).
     """
     pi = np.empty(n_rest, np.int64)
     pj = np.empty(n_rest, np.int64)
@@ -626,27 +609,323 @@ def _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz, dt, rmark, rcount)
         pnx[c] = dx / r
         pnz[c] = dz / r
         pb[c] = min(REST_TOL, (2.0 - r) / dt)
+    return pi, pj, pnx, pnz, pb
+
+
+@njit(cache=True, inline="always")
+def _normal_speed(v, i, j, nx, nz):
+    """Normal relative velocity (v_i - v_j).n (U0); j <= -2 is a fixed wall sphere."""
+    if j >= 0:
+        return (v[i, 0] - v[j, 0]) * nx + (v[i, 1] - v[j, 1]) * nz
+    return v[i, 0] * nx + v[i, 1] * nz
+
+
+@njit(cache=True, inline="always")
+def _push(v, i, j, nx, nz, dl):
+    """Add the contact impulse dl (per sphere mass, U0) along n: v_i += dl n, v_j -= dl n."""
+    v[i, 0] += dl * nx
+    v[i, 1] += dl * nz
+    if j >= 0:
+        v[j, 0] -= dl * nx
+        v[j, 1] -= dl * nz
+
+
+@njit(cache=True)
+def _components(n, pi, pj, m):
+    """Connected clusters of the contact graph: (first, order) with the rows of
+    cluster k at order[first[k]:first[k + 1]], rows in their list order."""
+    parent = np.arange(n)
+    for c in range(m):
+        if pj[c] < 0:
+            continue
+        a = pi[c]
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        b = pj[c]
+        while parent[b] != b:
+            parent[b] = parent[parent[b]]
+            b = parent[b]
+        if a != b:
+            parent[max(a, b)] = min(a, b)
+    root = np.empty(m, np.int64)
+    for c in range(m):
+        a = pi[c]
+        while parent[a] != a:
+            a = parent[a]
+        root[c] = a
+    label = np.full(n, -1, np.int64)
+    k = 0
+    comp = np.empty(m, np.int64)
+    for c in range(m):
+        if label[root[c]] < 0:
+            label[root[c]] = k
+            k += 1
+        comp[c] = label[root[c]]
+    first = np.zeros(k + 1, np.int64)
+    for c in range(m):
+        first[comp[c] + 1] += 1
+    for q in range(k):
+        first[q + 1] += first[q]
+    fill = first[:k].copy()
+    order = np.empty(m, np.int64)
+    for c in range(m):
+        order[fill[comp[c]]] = c
+        fill[comp[c]] += 1
+    return first, order
+
+
+@njit(cache=True)
+def _lcp_pgs(v, rows, pi, pj, pnx, pnz, pb, lam, tol, max_sweeps):
+    """Projected Gauss-Seidel on the contact impulses of one cluster, in place.
+
+    The velocity nearest to v (kinetic-energy metric) with u_c = (v_i -
+    v_j).n_c >= b_c on every row is v + J^T lambda, where lambda >= 0 solves
+    the linear complementarity problem w = A lambda + q >= 0, lambda.w = 0,
+    A = J J^T (the Delassus operator of equal masses), q = J v - b (Moreau
+    1988; Jean 1999, Comput. Methods Appl. Mech. Eng. 177, 235). Each row
+    update is lambda_c <- max(0, lambda_c - w_c / A_cc). Returns True when
+    a sweep ends with every row within ``tol`` (U0): w_c >= -tol and, where
+    lambda_c > 0, w_c <= tol.
+    """
+    for _ in range(max_sweeps):
+        worst = 0.0
+        for q in range(rows.shape[0]):
+            c = rows[q]
+            i = pi[c]
+            j = pj[c]
+            w = _normal_speed(v, i, j, pnx[c], pnz[c]) - pb[c]
+            if -w > worst:
+                worst = -w
+            if lam[c] > 0.0 and w > worst:
+                worst = w
+            new = max(0.0, lam[c] - w / (2.0 if j >= 0 else 1.0))
+            _push(v, i, j, pnx[c], pnz[c], new - lam[c])
+            lam[c] = new
+        if worst <= tol:
+            return True
+    return False
+
+
+@njit(cache=True)
+def _cholesky_solve(a, rhs, k):
+    """Solve a[:k, :k] x = rhs[:k] by Cholesky (a symmetric positive definite); a is overwritten."""
+    for c in range(k):
+        s = a[c, c]
+        for p in range(c):
+            s -= a[c, p] * a[c, p]
+        if s <= 0.0:
+            return False
+        d = math.sqrt(s)
+        a[c, c] = d
+        for r in range(c + 1, k):
+            s = a[r, c]
+            for p in range(c):
+                s -= a[r, p] * a[c, p]
+            a[r, c] = s / d
+    for c in range(k):
+        s = rhs[c]
+        for p in range(c):
+            s -= a[c, p] * rhs[p]
+        rhs[c] = s / a[c, c]
+    for c in range(k - 1, -1, -1):
+        s = rhs[c]
+        for p in range(c + 1, k):
+            s -= a[p, c] * rhs[p]
+        rhs[c] = s / a[c, c]
+    return True
+
+
+@njit(cache=True)
+def _lcp_direct(v, rows, pi, pj, pnx, pnz, pb, lam, tol):
+    """Exact solve of one cluster's contact LCP (see :func:`_lcp_pgs`), in place.
+
+    Block principal pivoting (Judice & Pires 1994, Comput. Oper. Res. 21,
+    587; the rule of Kim & Park 2011, SIAM J. Sci. Comput. 33, 3261): guess
+    the rows that push (lambda > 0), solve A_FF lambda_F = -q_F on them by a
+    dense Cholesky factorisation, exchange every row whose lambda < 0 or
+    whose w < -tol, and after three exchanges that do not shrink the
+    infeasible set exchange only the last such row (finite termination).
+    A carries 1e-12 on its diagonal: a ring of spheres closed through the
+    periodic x boundary (3 abreast in a cell 6 wide) makes A singular, and
+    the nearly closed rings need impulses of order (residual)/(angle^2),
+    which projected Gauss-Seidel does not reach. Starts from v with
+    lambda's pushes removed; returns True when the LCP is solved to tol.
+    """
+    mc = rows.shape[0]
+    # the unconstrained velocities of the cluster, and the Delassus matrix
+    for q in range(mc):
+        c = rows[q]
+        _push(v, pi[c], pj[c], pnx[c], pnz[c], -lam[c])
+        lam[c] = 0.0
+    amat = np.zeros((mc, mc))
+    qv = np.empty(mc)
+    for p in range(mc):
+        c = rows[p]
+        qv[p] = _normal_speed(v, pi[c], pj[c], pnx[c], pnz[c]) - pb[c]
+        for r in range(p, mc):
+            d = rows[r]
+            s = 0.0
+            ndot = pnx[c] * pnx[d] + pnz[c] * pnz[d]
+            if pi[c] == pi[d]:
+                s += ndot
+            if pj[c] >= 0 and pj[c] == pj[d]:
+                s += ndot
+            if pj[d] >= 0 and pi[c] == pj[d]:
+                s -= ndot
+            if pj[c] >= 0 and pj[c] == pi[d]:
+                s -= ndot
+            amat[p, r] = s
+            amat[r, p] = s
+        amat[p, p] += 1e-12
+    active = np.empty(mc, np.bool_)
+    for p in range(mc):
+        active[p] = qv[p] < 0.0
+    x = np.zeros(mc)
+    w = np.empty(mc)
+    sub = np.empty((mc, mc))
+    rhs = np.empty(mc)
+    idx = np.empty(mc, np.int64)
+    best_bad = mc + 1
+    chances = 3
+    ok = False
+    for _ in range(10 * mc + 10):
+        k = 0
+        for p in range(mc):
+            if active[p]:
+                idx[k] = p
+                k += 1
+        for a_ in range(k):
+            rhs[a_] = -qv[idx[a_]]
+            for b_ in range(k):
+                sub[a_, b_] = amat[idx[a_], idx[b_]]
+        if not _cholesky_solve(sub, rhs, k):
+            break
+        x[:] = 0.0
+        for a_ in range(k):
+            x[idx[a_]] = rhs[a_]
+        bad = 0
+        last = -1
+        for p in range(mc):
+            s = qv[p]
+            for r in range(mc):
+                s += amat[p, r] * x[r]
+            w[p] = s
+            if (active[p] and x[p] < 0.0) or (not active[p] and s < -tol):
+                bad += 1
+                last = p
+        if bad == 0:
+            ok = True
+            break
+        if bad < best_bad:
+            best_bad = bad
+            chances = 3
+            flip_all = True
+        elif chances > 0:
+            chances -= 1
+            flip_all = True
+        else:
+            flip_all = False
+        for p in range(mc):
+            if (active[p] and x[p] < 0.0) or (not active[p] and w[p] < -tol):
+                if flip_all or p == last:
+                    active[p] = not active[p]
+    if not ok:
+        x[:] = 0.0  # leave the cluster to projected Gauss-Seidel
+    for q in range(mc):
+        c = rows[q]
+        lam[c] = max(0.0, x[q])
+        _push(v, pi[c], pj[c], pnx[c], pnz[c], lam[c])
+    return ok
+
+
+@njit(cache=True)
+def _project_rest(v, pi, pj, pnx, pnz, pb, m, first, order):
+    """Hold every resting cluster's contacts on v (:func:`_lcp_pgs`, then
+    :func:`_lcp_direct` where Gauss-Seidel does not converge in REST_SWEEPS).
+
+    Returns (kinetic energy removed per sphere mass (U0^2), the largest
+    violation max(b_c - u_c) left (U0), clusters solved directly).
+    """
     ke = _kinetic(v)
-    _pgs(v, pi, pj, pnx, pnz, pb, n_rest, REST_TOL, REST_SWEEPS)
-    removed = ke - _kinetic(v)
-    for i in range(vt.shape[0]):
-        vtc[i, 0] = vt[i, 0]
-        vtc[i, 1] = vt[i, 1]
-    _pgs(vtc, pi, pj, pnx, pnz, pb, n_rest, REST_TOL, REST_SWEEPS)
+    lam = np.zeros(m)
+    direct = 0
+    for k in range(first.shape[0] - 1):
+        rows = order[first[k]:first[k + 1]]
+        if not _lcp_pgs(v, rows, pi, pj, pnx, pnz, pb, lam, REST_TOL, REST_SWEEPS):
+            direct += 1
+            if not _lcp_direct(v, rows, pi, pj, pnx, pnz, pb, lam, 0.01 * REST_TOL):
+                _lcp_pgs(v, rows, pi, pj, pnx, pnz, pb, lam, REST_TOL, 10 * REST_SWEEPS)
+    worst = 0.0
+    for c in range(m):
+        worst = max(worst, pb[c] - _normal_speed(v, pi[c], pj[c], pnx[c], pnz[c]))
+    return ke - _kinetic(v), worst, direct
+
+
+@njit(cache=True)
+def _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz, dt, rmark, rcount, on_vt):
+    """Resting constraints on v and (``on_vt``) on vtc = vt; marks every resting pair.
+
+    Every resting pair's normal relative velocity u is kept >= b
+    (:func:`_rest_rows`) by the exact projection of each resting cluster
+    (:func:`_project_rest`). Constraining v_t as well makes the relaxation
+    St' dv/dt = P v_t - v keep the constraint with the normals held: v(tau)
+    is a convex combination of v and P v_t, both of which satisfy it, so
+    the exact update of :mod:`sim.integrate` still applies and the gap
+    stays >= 0 (tangential sliding only opens a gap between spheres). Every
+    resting pair enters ``rmark``, which the event search skips: a resting
+    pair is never an event, so a cluster cannot chatter; whatever the
+    projection leaves (the largest violation is returned) shows at the end
+    of the step as overlap, which is measured and repaired like any other.
+
+    Returns (kinetic energy the projection of v removed, per sphere mass,
+    U0^2; the largest violation left on v or vtc, U0).
+    """
+    pi, pj, pnx, pnz, pb = _rest_rows(xz, wall, rest, n_rest, lx, lz, dt)
+    first, order = _components(xz.shape[0], pi, pj, n_rest)
+    removed, worst, _ = _project_rest(v, pi, pj, pnx, pnz, pb, n_rest, first, order)
+    if on_vt:
+        for i in range(vt.shape[0]):
+            vtc[i, 0] = vt[i, 0]
+            vtc[i, 1] = vt[i, 1]
+        _, worst_t, _ = _project_rest(vtc, pi, pj, pnx, pnz, pb, n_rest, first, order)
+        worst = max(worst, worst_t)
     rcount[:] = 0
     for c in range(n_rest):
         i = pi[c]
-        j = pj[c]
-        if j >= 0:
-            uv = (v[i, 0] - v[j, 0]) * pnx[c] + (v[i, 1] - v[j, 1]) * pnz[c]
-            ut = (vtc[i, 0] - vtc[j, 0]) * pnx[c] + (vtc[i, 1] - vtc[j, 1]) * pnz[c]
-        else:
-            uv = v[i, 0] * pnx[c] + v[i, 1] * pnz[c]
-            ut = vtc[i, 0] * pnx[c] + vtc[i, 1] * pnz[c]
-        if uv >= pb[c] - REST_TOL and ut >= pb[c] - REST_TOL and rcount[i] < REST_MARKS:
-            rmark[i, rcount[i]] = j
+        if rcount[i] < REST_MARKS:
+            rmark[i, rcount[i]] = pj[c]
             rcount[i] += 1
-    return removed
+    return removed, worst
+
+
+@njit(cache=True)
+def _rests(rmark, rcount, j):
+    """Whether sphere j is in a resting pair (a pair is marked under its lower index)."""
+    if rcount[j] > 0:
+        return True
+    for i in range(rcount.shape[0]):
+        for q in range(rcount[i]):
+            if rmark[i, q] == j:
+                return True
+    return False
+
+
+@njit(cache=True)
+def _rest_overlap(xz, wall, rest, n_rest, lx, lz):
+    """Deepest overlap (units of a, 0 if none) among the resting pairs."""
+    depth = 0.0
+    for c in range(n_rest):
+        i = rest[c, 0]
+        j = rest[c, 1]
+        if j >= 0:
+            dx = minimum_image(xz[i, 0] - xz[j, 0], lx)
+            dz = minimum_image(xz[i, 1] - xz[j, 1], lz)
+        else:
+            dx = minimum_image(xz[i, 0] - wall[-2 - j, 0], lx)
+            dz = minimum_image(xz[i, 1] - wall[-2 - j, 1], lz)
+        depth = max(depth, 2.0 - math.sqrt(dx * dx + dz * dz))
+    return depth
 
 
 @njit(cache=True)
@@ -778,7 +1057,7 @@ def advance_contacts(xz, v, vt, wall, lx, lz, st, dt, max_events, check, rest_sp
         n_rest = _prune_rest(xz, wall, rest, n_rest, lx, lz)
         if n_rest > 0:
             stats[1] += _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz, dt, rmark,
-                                      rcount)
+                                      rcount, True)[0]
     else:
         n_rest = 0
     hist = np.full((n, REST_HISTORY), -1, np.int64)  # -1 is no partner's code
@@ -802,25 +1081,21 @@ def advance_contacts(xz, v, vt, wall, lx, lz, st, dt, max_events, check, rest_sp
                 _remember(hist, hpos, j, i)
             un = _approach(xz, v, wall, i, j, lx, lz)
             e = restitution(un, st, wet)
-            held = _in_rest(rest, n_rest, i, j)
             room = n_rest < rest.shape[0] and _partners(rest, n_rest, i) < REST_MARKS
-            if held:
-                # a resting pair its projection left approaching: inelastic
-                ke = _kinetic(v)
-                _resolve_e(xz, v, wall, i, j, lx, lz, 0.0)
-                stats[1] += ke - _kinetic(v)
-            elif (again or e * un < rest_speed) and room:
+            if (again or e * un < rest_speed) and room:
                 rest[n_rest, 0] = i
                 rest[n_rest, 1] = j
                 n_rest += 1
                 stats[2] += 1
+                stats[1] += _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz, dt,
+                                          rmark, rcount, True)[0]
             else:
                 _resolve_e(xz, v, wall, i, j, lx, lz, e)
-            if n_rest > 0:
-                # (an impulse on a sphere of a resting cluster must not
-                # drive it into its resting partners either)
-                stats[1] += _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz, dt,
-                                          rmark, rcount)
+                if _rests(rmark, rcount, i) or (j >= 0 and _rests(rmark, rcount, j)):
+                    # an impulse on a sphere of a resting cluster must not
+                    # drive it into its resting partners either
+                    stats[1] += _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz,
+                                              dt, rmark, rcount, False)[0]
         elif elastic:
             _resolve(xz, v, wall, i, j, lx, lz, st, wet, -1.0)
         else:
@@ -833,8 +1108,15 @@ def advance_contacts(xz, v, vt, wall, lx, lz, st, dt, max_events, check, rest_sp
             break
     repairs = 0
     depth = 0.0
+    if n_rest > 0:
+        # resting pairs are no events: their overlap is measured here
+        rest_depth = _rest_overlap(xz, wall, rest, n_rest, lx, lz)
+        if rest_depth > REPAIR_DEPTH:
+            check = True
+        depth = rest_depth
     if check:
-        repairs, depth = repair_overlaps(xz, wall, lx, lz)
+        repairs, depth_all = repair_overlaps(xz, wall, lx, lz)
+        depth = max(depth, depth_all)
     for i in range(n):
         xz[i, 0] = wrap(xz[i, 0], lx)
         xz[i, 1] = wrap(xz[i, 1], lz)
