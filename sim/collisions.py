@@ -695,8 +695,7 @@ def _lcp_pgs(v, rows, pi, pj, pnx, pnz, pb, lam, tol, max_sweeps):
             i = pi[c]
             j = pj[c]
             w = _normal_speed(v, i, j, pnx[c], pnz[c]) - pb[c]
-            if -w > worst:
-                worst = -w
+            worst = max(worst, -w)
             if lam[c] > 0.0 and w > worst:
                 worst = w
             new = max(0.0, lam[c] - w / (2.0 if j >= 0 else 1.0))
@@ -827,9 +826,9 @@ def _lcp_direct(v, rows, pi, pj, pnx, pnz, pb, lam, tol):
         else:
             flip_all = False
         for p in range(mc):
-            if (active[p] and x[p] < 0.0) or (not active[p] and w[p] < -tol):
-                if flip_all or p == last:
-                    active[p] = not active[p]
+            wrong = (active[p] and x[p] < 0.0) or (not active[p] and w[p] < -tol)
+            if wrong and (flip_all or p == last):
+                active[p] = not active[p]
     if not ok:
         x[:] = 0.0  # leave the cluster to projected Gauss-Seidel
     for q in range(mc):

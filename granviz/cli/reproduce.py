@@ -35,6 +35,8 @@ def add_arguments(p):
                    help="hydrodynamic level (default sd, the paper's)")
     p.add_argument("--dt", type=positive_float, default=None,
                    help="time step in a/U0; must divide 0.3 (default: SimParams' default)")
+    p.add_argument("--rest-speed", type=float, default=None, metavar="U",
+                   help="resting threshold in U0 (0 is off; default SimParams.rest_speed)")
     p.add_argument("--runs", default="a,b,c,d,e", metavar="a,b,...",
                    help="paper runs to do (default a,b,c,d,e)")
     p.add_argument("--n-last", type=int, default=None, metavar="N",
@@ -72,6 +74,8 @@ def display_command(args):
         words += ["--hydro", args.hydro]
     if args.dt is not None:
         words += ["--dt", format(args.dt, "g")]
+    if args.rest_speed is not None:
+        words += ["--rest-speed", format(args.rest_speed, "g")]
     if args.runs.replace(" ", "") != "a,b,c,d,e":
         words += ["--runs", args.runs]
     if args.n_last is not None:
@@ -103,7 +107,7 @@ def main(args):
         out = reproduce(args.out, runs=args.runs, seeds=args.seeds, t_end=args.t_end,
                         workers=args.workers, hydro=args.hydro, dt=args.dt,
                         n_last=args.n_last, progress=not args.no_progress,
-                        commands=[display_command(args)])
+                        commands=[display_command(args)], rest_speed=args.rest_speed)
     except (ValueError, RunFileError) as exc:
         raise CommandError(str(exc)) from None
     print(table2_markdown(out["table"]))

@@ -104,7 +104,8 @@ def parse_runs(runs):
     return [r for r in RUN_LABELS if r in runs]  # paper order, no duplicates
 
 
-def plan_runs(out_dir, runs=RUN_LABELS, seeds=3, hydro="sd", dt=None, first_seed=0):
+def plan_runs(out_dir, runs=RUN_LABELS, seeds=3, hydro="sd", dt=None, first_seed=0,
+              rest_speed=None):
     """The paper's runs at Table I settings, ``seeds`` seeds each.
 
     Parameters
@@ -120,11 +121,16 @@ def plan_runs(out_dir, runs=RUN_LABELS, seeds=3, hydro="sd", dt=None, first_seed
     dt : float, optional
         Time step, a/U0 (default: SimParams' own); must divide 0.3.
     first_seed : int
+    rest_speed : float, optional
+        Resting threshold, U0 (default: SimParams' own; see
+        :class:`sim.SimParams`).
 
     Returns
     -------
     list of RunSpec
-        Files ``<out_dir>/<label>_<hydro>_dt<dt>_seed<seed>.h5``.
+        Files ``<out_dir>/<label>_<hydro>_dt<dt>_seed<seed>.h5``, with
+        ``_rest<rest_speed>`` before ``_seed`` where resting is on (finite
+        St' > 0 and rest_speed > 0).
     """
     from sim import SimParams
 
@@ -134,12 +140,17 @@ def plan_runs(out_dir, runs=RUN_LABELS, seeds=3, hydro="sd", dt=None, first_seed
     over = {"hydro": hydro}
     if dt is not None:
         over["dt"] = dt
+    if rest_speed is not None:
+        over["rest_speed"] = rest_speed
     out_dir = os.fspath(out_dir)
     specs = []
     for label in labels:
         for seed in range(int(first_seed), int(first_seed) + int(seeds)):
             params = SimParams.preset(label, seed=seed, **over)
-            # dt is in the name so that a changed default never meets an old file
-            name = f"{label}_{params.hydro}_dt{params.dt:g}_seed{seed}.h5"
+            # dt and the resting threshold are in the name so that a changed
+            # default never meets an old file
+            rest = (f"_rest{params.rest_speed:g}" if params.rest_speed > 0
+                    and 0.0 < params.st < math.inf else "")
+            name = f"{label}_{params.hydro}_dt{params.dt:g}{rest}_seed{seed}.h5"
             specs.append(RunSpec(label, seed, params, os.path.join(out_dir, name)))
     return specs

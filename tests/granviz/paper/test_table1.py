@@ -41,3 +41,17 @@ def test_plan_runs_uses_table1_settings(tmp_path):
         plan_runs(tmp_path, runs="b,x")
     with pytest.raises(ValueError, match="seeds"):
         plan_runs(tmp_path, seeds=0)
+
+
+def test_plan_runs_names_the_resting_threshold_where_it_acts(tmp_path):
+    specs = plan_runs(tmp_path, runs="a,b,e", seeds=1, rest_speed=0.01)
+    assert [s.params.rest_speed for s in specs] == [0.01, 0.01, 0.01]
+    # resting acts only at finite St' > 0: (a) is St' = 0 and (e) St' = inf
+    names = [os.path.basename(s.path) for s in specs]
+    dt = specs[0].params.dt
+    assert names == [f"a_sd_dt{dt:g}_seed0.h5", f"b_sd_dt{dt:g}_rest0.01_seed0.h5",
+                     f"e_sd_dt{dt:g}_seed0.h5"]
+    off = plan_runs(tmp_path, runs="b", seeds=1, rest_speed=0.0)[0]
+    assert os.path.basename(off.path) == f"b_sd_dt{dt:g}_seed0.h5"
+    with pytest.raises(ValueError, match="rest_speed"):
+        plan_runs(tmp_path, runs="b", seeds=1, rest_speed=-1.0)
