@@ -63,6 +63,8 @@ REST_TOL = 1e-10
 REST_SWEEPS = 200
 #: resting partners a sphere can have (6 touch an equal sphere in the plane)
 REST_MARKS = 8
+#: diagonal shift of the resting LCP's direct solve (closed rings make A singular)
+REST_REG = 1e-12
 #: earlier partners remembered per sphere within a step (the repeat rule)
 REST_HISTORY = 4
 #: Legendre et al. (2006): e = exp(-WET_STOKES / St_impact)
@@ -707,8 +709,8 @@ def _lcp_pgs(v, rows, pi, pj, pnx, pnz, pb, lam, tol, max_sweeps):
 
 
 @njit(cache=True)
-def _cholesky_solve(a, rhs, k):
-    """Solve a[:k, :k] x = rhs[:k] by Cholesky (a symmetric positive definite); a is overwritten."""
+def _cholesky(a, k):
+    """Cholesky factor of a[:k, :k] (symmetric positive definite) in its lower triangle, in place."""
     for c in range(k):
         s = a[c, c]
         for p in range(c):
@@ -722,6 +724,12 @@ def _cholesky_solve(a, rhs, k):
             for p in range(c):
                 s -= a[r, p] * a[c, p]
             a[r, c] = s / d
+    return True
+
+
+@njit(cache=True)
+def _cholesky_solve(a, rhs, k):
+    """Solve with the factor of :func:`_cholesky`: rhs[:k] <- (L L^T)^-1 rhs[:k]."""
     for c in range(k):
         s = rhs[c]
         for p in range(c):
@@ -732,7 +740,6 @@ def _cholesky_solve(a, rhs, k):
         for p in range(c + 1, k):
             s -= a[p, c] * rhs[p]
         rhs[c] = s / a[c, c]
-    return True
 
 
 @njit(cache=True)
@@ -745,7 +752,8 @@ def _lcp_direct(v, rows, pi, pj, pnx, pnz, pb, lam, tol):
     dense Cholesky factorisation, exchange every row whose lambda < 0 or
     whose w < -tol, and after three exchanges that do not shrink the
     infeasible set exchange only the last such row (finite termination).
-    A carries 1e-12 on its diagonal: a ring of spheres closed through the
+    The factorised A carries REST_REG on its diagonal (two steps of
+    iterative refinement against A itself follow): a ring of spheres closed through the
     periodic x boundary (3 abreast in a cell 6 wide) makes A singular, and
     the nearly closed rings need impulses of order (residual)/(angle^2),
     which projected Gauss-Seidel does not reach. Starts from v with
@@ -776,7 +784,6 @@ def _lcp_direct(v, rows, pi, pj, pnx, pnz, pb, lam, tol):
                 s -= ndot
             amat[p, r] = s
             amat[r, p] = s
-        amat[p, p] += 1e-12
     active = np.empty(mc, np.bool_)
     for p in range(mc):
         active[p] = qv[p] < 0.0
@@ -798,11 +805,23 @@ def _lcp_direct(v, rows, pi, pj, pnx, pnz, pb, lam, tol):
             rhs[a_] = -qv[idx[a_]]
             for b_ in range(k):
                 sub[a_, b_] = amat[idx[a_], idx[b_]]
-        if not _cholesky_solve(sub, rhs, k):
+            sub[a_, a_] += REST_REG
+        if not _cholesky(sub, k):
             break
+        _cholesky_solve(sub, rhs, k)
         x[:] = 0.0
         for a_ in range(k):
             x[idx[a_]] = rhs[a_]
+        for _r in range(2):
+            # iterative refinement against the unregularised A
+            for a_ in range(k):
+                s = -qv[idx[a_]]
+                for b_ in range(k):
+                    s -= amat[idx[a_], idx[b_]] * x[idx[b_]]
+                rhs[a_] = s
+            _cholesky_solve(sub, rhs, k)
+            for a_ in range(k):
+                x[idx[a_]] += rhs[a_]
         bad = 0
         last = -1
         for p in range(mc):

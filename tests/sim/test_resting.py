@@ -14,7 +14,7 @@ REST = 0.01
 
 
 def _run(xz, v, vt, st, steps, dt=0.1, lx=6.0, lz=80.0, rest_speed=0.01, wet=False,
-         wall=NO_WALL, max_events=10_000, rest=None, n_rest=0):
+         wall=NO_WALL, max_events=10_000, rest=None, n_rest=0, repairs_ok=False):
     """Steps of the collision kernel with v_t held; returns events, rests and stats."""
     if rest is None:
         rest = np.zeros((4 * len(xz) + 16, 2), np.int64)
@@ -24,7 +24,7 @@ def _run(xz, v, vt, st, steps, dt=0.1, lx=6.0, lz=80.0, rest_speed=0.01, wet=Fal
     for _ in range(steps):
         ev, rep, depth, n_rest = advance_contacts(xz, v, vt, wall, lx, lz, st, dt, max_events,
                                                   True, rest_speed, wet, rest, n_rest, stats)
-        assert rep == 0
+        assert rep == 0 or repairs_ok
         worst = min(worst, -depth)
         events += ev
     return events, n_rest, rest, stats, worst
@@ -172,3 +172,112 @@ def test_simulation_counts_resting_and_continues_bitwise_from_its_state():
            if k not in ("rest", "n_event_cap_hits", "rest_energy_removed", "n_rest_events")}
     c = Simulation.from_state(p, old)
     assert c.n_resting == 0 and c.n_event_cap_hits == 0
+
+
+def _kkt_violation(v0, v, pi, pj, pnx, pnz, pb, lam):
+    """Largest violation of the projection's optimality conditions (U0)."""
+    dv = v0.copy()
+    u = np.empty(len(pi))
+    for c in range(len(pi)):
+        n = np.array([pnx[c], pnz[c]])
+        dv[pi[c]] += lam[c] * n
+        if pj[c] >= 0:
+            dv[pj[c]] -= lam[c] * n
+        u[c] = (v[pi[c]] - (v[pj[c]] if pj[c] >= 0 else 0.0)) @ n
+    w = u - pb
+    return max(np.abs(dv - v).max(),      # stationarity: v = v0 + J^T lambda
+               max(0.0, -lam.min()),        # lambda >= 0
+               max(0.0, -w.min()),          # u >= b
+               np.abs(lam * w).max() / max(1.0, lam.max()))  # complementarity
+
+
+def test_closed_ring_is_solved_exactly_where_gauss_seidel_stalls():
+    from sim.collisions import _lcp_direct, _lcp_pgs, REST_SWEEPS, REST_TOL
+    # a nearly straight ring (normals 5e-5 off x) whose spheres settle at
+    # different speeds: holding it needs impulses of order 1 / angle^2 times
+    # the approach, which projected Gauss-Seidel does not reach
+    lx, lz = 6.0, 80.0
+    xz = np.array([[1.0, 10.0], [3.0, 10.0 + 1e-4], [5.0, 10.0]])
+    xz[1, 0] = 1.0 + math.sqrt(4.0 - 1e-8)
+    xz[2, 0] = xz[1, 0] + math.sqrt(4.0 - 1e-8)
+    lx = xz[2, 0] + 2.0 - 1.0  # sphere 2 touches sphere 0's image exactly
+    pi = np.array([0, 1, 0]); pj = np.array([1, 2, 2])
+    pnx, pnz = np.empty(3), np.empty(3)
+    for c in range(3):
+        d = xz[pi[c]] - xz[pj[c]]
+        d[0] -= lx * round(d[0] / lx)
+        r = np.hypot(*d)
+        assert abs(r - 2.0) < 1e-12
+        pnx[c], pnz[c] = d / r
+    pb = np.zeros(3)
+    v0 = np.array([[0.0, -1.0], [0.0, -1.01], [0.0, -1.0]])
+    rows = np.arange(3)
+    v, lam = v0.copy(), np.zeros(3)
+    assert not _lcp_pgs(v, rows, pi, pj, pnx, pnz, pb, lam, REST_TOL, REST_SWEEPS)
+    v, lam = v0.copy(), np.zeros(3)
+    assert _lcp_direct(v, rows, pi, pj, pnx, pnz, pb, lam, 0.01 * REST_TOL)
+    assert _kkt_violation(v0, v, pi, pj, pnx, pnz, pb, lam) < 1e-11
+    # the ring is locked: it settles as one, at the mean of its speeds
+    assert np.ptp(v[:, 1]) < 1e-9
+    assert abs(v[:, 1].mean() - v0[:, 1].mean()) < 1e-12  # normal impulses keep momentum
+
+
+def test_projection_of_random_clusters_meets_its_optimality_conditions():
+    from sim.collisions import _components, _project_rest, _rest_rows
+    rng = np.random.default_rng(5)
+    # a triangular packing, 3 abreast in the 6-wide cell (every row a closed ring)
+    rows = 6
+    xz = np.array([[2.0 * k + (r % 2), 10.0 + math.sqrt(3.0) * r]
+                   for r in range(rows) for k in range(3)])
+    n = len(xz)
+    rest = np.array([(i, j) for i in range(n) for j in range(i + 1, n)
+                     if abs(np.hypot(*((xz[i] - xz[j]) - [6.0 * round((xz[i, 0] - xz[j, 0]) / 6.0), 0]))
+                            - 2.0) < 1e-9])
+    assert len(rest) == 3 * rows + 6 * (rows - 1)  # 3 per ring, 6 between rows
+    pi, pj, pnx, pnz, pb = _rest_rows(xz, NO_WALL, rest, len(rest), 6.0, 80.0, 0.1)
+    first, order = _components(n, pi, pj, len(rest))
+    assert len(first) == 2  # one cluster
+    for _ in range(5):
+        v0 = rng.normal(size=(n, 2))
+        v = v0.copy()
+        removed, worst, _ = _project_rest(v, pi, pj, pnx, pnz, pb, len(rest), first, order)
+        assert worst < 1e-10
+        # the projection removes energy and moves v the least: any other
+        # feasible velocity (here a rigid translation of the packing) is farther
+        rigid = np.tile(v0.mean(axis=0), (n, 1))
+        assert removed >= -1e-15
+        assert np.sum((v - v0) ** 2) <= np.sum((rigid - v0) ** 2) + 1e-12
+
+
+def _pressed_packing():
+    # 18 spheres in rows of 3 closed through periodic x, 0.02 apart, each row
+    # settling 0.01 U0 faster than the one below
+    rows = 6
+    xz = np.array([[2.0 * k + (r % 2), 10.0 + (math.sqrt(3.0) + 0.02) * r]
+                   for r in range(rows) for k in range(3)])
+    xz[:, 0] += 0.02 * np.repeat(np.arange(rows) % 2, 3)  # rows off their hollows in x
+    vt = np.column_stack([np.zeros(len(xz)), -1.0 - 0.01 * np.repeat(np.arange(rows), 3)])
+    return xz, vt.copy(), vt
+
+
+def test_pressed_triangular_packing_rests_without_a_storm():
+    # every row is a closed ring, the case projected Gauss-Seidel alone
+    # could not hold. Measured (St' = 10, dt = 0.1): with resting 2181
+    # events in the first 400 steps, then ~6.7 per step as rows slide
+    # sideways in their hollows and pairs open past REST_GAP and rejoin;
+    # without it 108 429 in 400 steps and ~1e4 per step by step 1000, with
+    # event-cap hits and repaired overlaps of 1e-4
+    xz, v, vt = _pressed_packing()
+    events, n_rest, rest, stats, worst = _run(xz, v, vt, 10.0, 400)
+    assert events < 3000
+    xz_off, v_off, vt_off = _pressed_packing()
+    events_off, *_ = _run(xz_off, v_off, vt_off, 10.0, 400, rest_speed=0.0, repairs_ok=True)
+    assert events_off > 50_000
+    late, n_rest, rest, stats, worst = _run(xz, v, vt, 10.0, 600, rest=rest, n_rest=n_rest)
+    assert stats[0] == 0  # no step hit the event cap
+    assert late < 10 * 600
+    assert n_rest >= 30  # of the 33 contacts of the closed packing
+    assert worst > -1e-10  # deepest overlap at the end of any step
+    # the packing settles nearly as one (measured spread 4e-5 to 8e-5 U0;
+    # without resting 2e-3 to 2e-2)
+    assert np.ptp(v[:, 1]) < 1e-3
