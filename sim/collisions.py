@@ -858,9 +858,14 @@ def _lcp_direct(v, rows, pi, pj, pnx, pnz, pb, lam, tol):
 
 
 @njit(cache=True)
-def _project_rest(v, pi, pj, pnx, pnz, pb, m, first, order):
+def _project_rest(v, pi, pj, pnx, pnz, pb, m, first, order, hard, sa, sb):
     """Hold every resting cluster's contacts on v (:func:`_lcp_pgs`, then
     :func:`_lcp_direct` where Gauss-Seidel does not converge in REST_SWEEPS).
+
+    ``hard`` (N bools) marks the spheres of clusters that needed the direct
+    solve before in this step: such a cluster goes to it at once. With
+    ``sa`` >= 0 only the clusters holding sphere ``sa`` or ``sb`` are
+    projected (after an impulse on those two, the others are unchanged).
 
     Returns (kinetic energy removed per sphere mass (U0^2), the largest
     violation max(b_c - u_c) left (U0), clusters solved directly).
@@ -868,20 +873,35 @@ def _project_rest(v, pi, pj, pnx, pnz, pb, m, first, order):
     ke = _kinetic(v)
     lam = np.zeros(m)
     direct = 0
+    worst = 0.0
     for k in range(first.shape[0] - 1):
         rows = order[first[k]:first[k + 1]]
-        if not _lcp_pgs(v, rows, pi, pj, pnx, pnz, pb, lam, REST_TOL, REST_SWEEPS):
+        known_hard = False
+        mine = sa < 0
+        for c in rows:
+            if hard[pi[c]] or (pj[c] >= 0 and hard[pj[c]]):
+                known_hard = True
+            if pi[c] == sa or pi[c] == sb or pj[c] == sa or pj[c] == sb:
+                mine = True
+        if not mine:
+            continue
+        if known_hard or not _lcp_pgs(v, rows, pi, pj, pnx, pnz, pb, lam, REST_TOL,
+                                      REST_SWEEPS):
             direct += 1
+            for c in rows:
+                hard[pi[c]] = True
+                if pj[c] >= 0:
+                    hard[pj[c]] = True
             if not _lcp_direct(v, rows, pi, pj, pnx, pnz, pb, lam, 0.01 * REST_TOL):
                 _lcp_pgs(v, rows, pi, pj, pnx, pnz, pb, lam, REST_TOL, 10 * REST_SWEEPS)
-    worst = 0.0
-    for c in range(m):
-        worst = max(worst, pb[c] - _normal_speed(v, pi[c], pj[c], pnx[c], pnz[c]))
+        for c in rows:
+            worst = max(worst, pb[c] - _normal_speed(v, pi[c], pj[c], pnx[c], pnz[c]))
     return ke - _kinetic(v), worst, direct
 
 
 @njit(cache=True)
-def _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz, dt, rmark, rcount, on_vt):
+def _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz, dt, rmark, rcount, on_vt, hard,
+                  sa=-1, sb=-1):
     """Resting constraints on v and (``on_vt``) on vtc = vt; marks every resting pair.
 
     Every resting pair's normal relative velocity u is kept >= b
@@ -896,17 +916,22 @@ def _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz, dt, rmark, rcount,
     projection leaves (the largest violation is returned) shows at the end
     of the step as overlap, which is measured and repaired like any other.
 
+    ``hard``, ``sa``, ``sb``: as in :func:`_project_rest` (``sa``, ``sb``
+    only with ``on_vt`` False).
+
     Returns (kinetic energy the projection of v removed, per sphere mass,
     U0^2; the largest violation left on v or vtc, U0).
     """
     pi, pj, pnx, pnz, pb = _rest_rows(xz, wall, rest, n_rest, lx, lz, dt)
     first, order = _components(xz.shape[0], pi, pj, n_rest)
-    removed, worst, _ = _project_rest(v, pi, pj, pnx, pnz, pb, n_rest, first, order)
+    removed, worst, _ = _project_rest(v, pi, pj, pnx, pnz, pb, n_rest, first, order, hard,
+                                      -1 if on_vt else sa, sb)
     if on_vt:
         for i in range(vt.shape[0]):
             vtc[i, 0] = vt[i, 0]
             vtc[i, 1] = vt[i, 1]
-        _, worst_t, _ = _project_rest(vtc, pi, pj, pnx, pnz, pb, n_rest, first, order)
+        _, worst_t, _ = _project_rest(vtc, pi, pj, pnx, pnz, pb, n_rest, first, order, hard,
+                                      -1, -1)
         worst = max(worst, worst_t)
     rcount[:] = 0
     for c in range(n_rest):
@@ -1070,12 +1095,13 @@ def advance_contacts(xz, v, vt, wall, lx, lz, st, dt, max_events, check, rest_sp
     rmark = np.empty((n, REST_MARKS), np.int64)
     rcount = np.zeros(n, np.int64)
     vtc = vt
+    hard = np.zeros(n, np.bool_)
     if resting:
         vtc = vt.copy()
         n_rest = _prune_rest(xz, wall, rest, n_rest, lx, lz)
         if n_rest > 0:
             stats[1] += _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz, dt, rmark,
-                                      rcount, True)[0]
+                                      rcount, True, hard)[0]
     else:
         n_rest = 0
     hist = np.full((n, REST_HISTORY), -1, np.int64)  # -1 is no partner's code
@@ -1106,14 +1132,14 @@ def advance_contacts(xz, v, vt, wall, lx, lz, st, dt, max_events, check, rest_sp
                 n_rest += 1
                 stats[2] += 1
                 stats[1] += _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz, dt,
-                                          rmark, rcount, True)[0]
+                                          rmark, rcount, True, hard)[0]
             else:
                 _resolve_e(xz, v, wall, i, j, lx, lz, e)
                 if _rests(rmark, rcount, i) or (j >= 0 and _rests(rmark, rcount, j)):
                     # an impulse on a sphere of a resting cluster must not
                     # drive it into its resting partners either
                     stats[1] += _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz,
-                                              dt, rmark, rcount, False)[0]
+                                              dt, rmark, rcount, False, hard, i, j)[0]
         elif elastic:
             _resolve(xz, v, wall, i, j, lx, lz, st, wet, -1.0)
         else:

@@ -240,7 +240,8 @@ def test_projection_of_random_clusters_meets_its_optimality_conditions():
     for _ in range(5):
         v0 = rng.normal(size=(n, 2))
         v = v0.copy()
-        removed, worst, _ = _project_rest(v, pi, pj, pnx, pnz, pb, len(rest), first, order)
+        removed, worst, _ = _project_rest(v, pi, pj, pnx, pnz, pb, len(rest), first, order,
+                                            np.zeros(n, np.bool_), -1, -1)
         assert worst < 1e-10
         # the projection removes energy and moves v the least: any other
         # feasible velocity (here a rigid translation of the packing) is farther
