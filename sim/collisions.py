@@ -55,6 +55,10 @@ CONTACT_EPS = 1e-12
 APPROACH_EPS = 1e-10
 #: overlap depth (units of a) past which the end-of-step check pushes apart
 REPAIR_DEPTH = 1e-10
+#: overlap (units of a) a resting pair may keep to the next step, whose bound
+#: pushes it out (the solver's accuracy, REST_TOL dt and REST_REG lambda dt,
+#: leaves up to a few 1e-10); deeper, the end-of-step repair runs
+REST_SLOP = 1e-9
 #: surface gap (units of a) up to which a resting pair still counts as in contact
 REST_GAP = 1e-6
 #: PGS tolerance on the normal relative velocity of resting pairs (U0)
@@ -63,8 +67,12 @@ REST_TOL = 1e-10
 REST_SWEEPS = 200
 #: resting partners a sphere can have (6 touch an equal sphere in the plane)
 REST_MARKS = 8
+#: exchanges of the resting LCP's direct solve before it gives up (to Gauss-Seidel)
+REST_PIVOTS = 300
 #: diagonal shift of the resting LCP's direct solve (closed rings make A singular)
 REST_REG = 1e-12
+#: flag bit of a resting pair whose cluster needed the direct solve
+REST_HARD = 2
 #: earlier partners remembered per sphere within a step (the repeat rule)
 REST_HISTORY = 4
 #: Legendre et al. (2006): e = exp(-WET_STOKES / St_impact)
@@ -550,7 +558,8 @@ def project_contacts(xz, v, wall, lx, lz, max_sweeps=500, cells=True):
 
 @njit(cache=True)
 def _prune_rest(xz, wall, rest, n_rest, lx, lz):
-    """Drop resting pairs that no longer touch (gap > REST_GAP) or are invalid; keeps order."""
+    """Drop resting pairs that no longer touch (gap > REST_GAP) or are invalid; keeps order
+    (and each pair's flags, column 2)."""
     n = xz.shape[0]
     nw = wall.shape[0]
     m = 0
@@ -571,6 +580,7 @@ def _prune_rest(xz, wall, rest, n_rest, lx, lz):
             continue
         rest[m, 0] = i
         rest[m, 1] = j
+        rest[m, 2] = rest[c, 2]
         m += 1
     return m
 
@@ -587,9 +597,13 @@ def _kinetic(v):
 def _rest_rows(xz, wall, rest, n_rest, lx, lz, dt):
     """Contact rows of the resting pairs: i, j, unit normal (from j to i) and bound b.
 
-    b = -h / dt for a surface gap h >= 0 (the pair may close its gap within
-    the step but not overshoot it) and b = min(-h / dt, REST_TOL) for an
-    overlap (a rigid motion, u = 0, stays feasible to the tolerance).
+    b = -h / dt for a surface gap h (the pair may close a gap within the
+    step but not overshoot it, and an overlap -h left by the solver's
+    tolerance is pushed out over the step). In a ring closed through the
+    periodic boundary, which cannot open all its contacts at once, such
+    bounds contradict each other; the direct solve (:func:`_lcp_direct`)
+    still has a unique solution there, and what it cannot open stays and
+    is measured.
     """
     pi = np.empty(n_rest, np.int64)
     pj = np.empty(n_rest, np.int64)
@@ -610,7 +624,7 @@ def _rest_rows(xz, wall, rest, n_rest, lx, lz, dt):
         pj[c] = j
         pnx[c] = dx / r
         pnz[c] = dz / r
-        pb[c] = min(REST_TOL, (2.0 - r) / dt)
+        pb[c] = (2.0 - r) / dt
     return pi, pj, pnx, pnz, pb
 
 
@@ -709,93 +723,204 @@ def _lcp_pgs(v, rows, pi, pj, pnx, pnz, pb, lam, tol, max_sweeps):
 
 
 @njit(cache=True)
-def _cholesky(a, k):
-    """Cholesky factor of a[:k, :k] (symmetric positive definite) in its lower triangle, in place."""
-    for c in range(k):
-        s = a[c, c]
-        for p in range(c):
-            s -= a[c, p] * a[c, p]
+def _sphere_rows(rows, pi, pj, n):
+    """The rows of each sphere: (start, of) with the positions q (in ``rows``)
+    of sphere i's rows at of[start[i]:start[i + 1]]."""
+    mc = rows.shape[0]
+    cnt = np.zeros(n + 1, np.int64)
+    for q in range(mc):
+        c = rows[q]
+        cnt[pi[c] + 1] += 1
+        if pj[c] >= 0:
+            cnt[pj[c] + 1] += 1
+    for i in range(n):
+        cnt[i + 1] += cnt[i]
+    fill = cnt[:n].copy()
+    of = np.empty(cnt[n], np.int64)
+    for q in range(mc):
+        c = rows[q]
+        of[fill[pi[c]]] = q
+        fill[pi[c]] += 1
+        if pj[c] >= 0:
+            of[fill[pj[c]]] = q
+            fill[pj[c]] += 1
+    return cnt, of
+
+
+@njit(cache=True)
+def _bfs_rows(rows, pi, pj, n):
+    """Rows of one cluster in reverse Cuthill-McKee order (rows sharing a sphere adjacent).
+
+    Breadth-first from a pseudo-peripheral row (the last one reached from
+    a row of least degree; Cuthill & McKee 1969, George & Liu 1981): a
+    cluster in the narrow pipe is nearly one-dimensional, and in this order
+    its Delassus matrix is banded, so the envelope Cholesky factorisation
+    (:func:`_envelope_cholesky`) costs about k b^2 instead of k^3 / 3.
+    """
+    mc = rows.shape[0]
+    cnt, of = _sphere_rows(rows, pi, pj, n)
+    order = np.empty(mc, np.int64)
+    seen = np.zeros(mc, np.bool_)
+    start = 0
+    best = 1 << 30
+    for q in range(mc):
+        c = rows[q]
+        deg = cnt[pi[c] + 1] - cnt[pi[c]] + (cnt[pj[c] + 1] - cnt[pj[c]] if pj[c] >= 0 else 0)
+        if deg < best:
+            best = deg
+            start = q
+    for sweep in range(2):
+        seen[:] = False
+        head = 0
+        tail = 1
+        order[0] = start
+        seen[start] = True
+        done = 0
+        while done < mc:
+            if head == tail:  # (a cluster is connected; kept for safety)
+                for q in range(mc):
+                    if not seen[q]:
+                        order[tail] = q
+                        seen[q] = True
+                        tail += 1
+                        break
+            q = order[head]
+            head += 1
+            done += 1
+            c = rows[q]
+            for sph in (pi[c], pj[c]):
+                if sph < 0:
+                    continue
+                for t in range(cnt[sph], cnt[sph + 1]):
+                    r = of[t]
+                    if not seen[r]:
+                        seen[r] = True
+                        order[tail] = r
+                        tail += 1
+        start = order[mc - 1]
+    out = np.empty(mc, np.int64)
+    for q in range(mc):
+        out[q] = rows[order[mc - 1 - q]]
+    return out
+
+
+@njit(cache=True)
+def _envelope_cholesky(a, k, first):
+    """Cholesky factor of a[:k, :k] in place, within its envelope.
+
+    ``first[r]`` is the first non-zero column of row r (the envelope, which
+    the factor keeps). Returns False when a is not positive definite.
+    """
+    for r in range(k):
+        f = first[r]
+        for c in range(f, r):
+            s = a[r, c]
+            for p in range(max(f, first[c]), c):
+                s -= a[r, p] * a[c, p]
+            a[r, c] = s / a[c, c]
+        s = a[r, r]
+        for p in range(f, r):
+            s -= a[r, p] * a[r, p]
         if s <= 0.0:
             return False
-        d = math.sqrt(s)
-        a[c, c] = d
-        for r in range(c + 1, k):
-            s = a[r, c]
-            for p in range(c):
-                s -= a[r, p] * a[c, p]
-            a[r, c] = s / d
+        a[r, r] = math.sqrt(s)
     return True
 
 
 @njit(cache=True)
-def _cholesky_solve(a, rhs, k):
-    """Solve with the factor of :func:`_cholesky`: rhs[:k] <- (L L^T)^-1 rhs[:k]."""
-    for c in range(k):
-        s = rhs[c]
-        for p in range(c):
-            s -= a[c, p] * rhs[p]
-        rhs[c] = s / a[c, c]
-    for c in range(k - 1, -1, -1):
-        s = rhs[c]
-        for p in range(c + 1, k):
-            s -= a[p, c] * rhs[p]
-        rhs[c] = s / a[c, c]
+def _envelope_solve(a, rhs, k, first):
+    """rhs[:k] <- (L L^T)^-1 rhs[:k] with the factor of :func:`_envelope_cholesky`."""
+    for r in range(k):
+        s = rhs[r]
+        for p in range(first[r], r):
+            s -= a[r, p] * rhs[p]
+        rhs[r] = s / a[r, r]
+    for r in range(k - 1, -1, -1):
+        rhs[r] /= a[r, r]
+        x = rhs[r]
+        for p in range(first[r], r):
+            rhs[p] -= a[r, p] * x
 
 
 @njit(cache=True)
-def _lcp_direct(v, rows, pi, pj, pnx, pnz, pb, lam, tol):
+def _lcp_direct(v, rows, pi, pj, pnx, pnz, pb, lam, tol, flags, bit):
     """Exact solve of one cluster's contact LCP (see :func:`_lcp_pgs`), in place.
 
     Block principal pivoting (Judice & Pires 1994, Comput. Oper. Res. 21,
     587; the rule of Kim & Park 2011, SIAM J. Sci. Comput. 33, 3261): guess
     the rows that push (lambda > 0), solve A_FF lambda_F = -q_F on them by a
-    dense Cholesky factorisation, exchange every row whose lambda < 0 or
-    whose w < -tol, and after three exchanges that do not shrink the
-    infeasible set exchange only the last such row (finite termination).
-    The factorised A carries REST_REG on its diagonal (two steps of
-    iterative refinement against A itself follow): a ring of spheres closed through the
-    periodic x boundary (3 abreast in a cell 6 wide) makes A singular, and
-    the nearly closed rings need impulses of order (residual)/(angle^2),
-    which projected Gauss-Seidel does not reach. Starts from v with
-    lambda's pushes removed; returns True when the LCP is solved to tol.
+    Cholesky factorisation, exchange every row whose lambda < 0 or
+    whose w < 0, and after three exchanges that do not shrink the
+    infeasible set exchange only the last such row (finite termination for
+    a P-matrix). The matrix solved is A + REST_REG I, used consistently
+    (in the solve and in w), which is positive definite: closed rings of
+    spheres (3 abreast through the periodic x boundary) and the redundant
+    contacts of a dense plug make A itself singular, and nearly closed
+    rings need impulses of order (residual)/(angle^2), which projected
+    Gauss-Seidel does not reach; the shift changes u by at most REST_REG
+    lambda. The first guess is the rows whose bit ``bit`` is set in
+    ``flags`` (the last solution's pushing rows, kept with the resting
+    pairs), or those that approach when none is set; the rows that push at
+    the end are written back there. Starts from v with lambda's pushes
+    removed; returns True when solved with every u_c >= b_c - tol. The
+    rows are taken in reverse Cuthill-McKee order (:func:`_bfs_rows`).
     """
     mc = rows.shape[0]
+    rows = _bfs_rows(rows, pi, pj, v.shape[0])
     # the unconstrained velocities of the cluster, and the Delassus matrix
     for q in range(mc):
         c = rows[q]
         _push(v, pi[c], pj[c], pnx[c], pnz[c], -lam[c])
         lam[c] = 0.0
+    start, of = _sphere_rows(rows, pi, pj, v.shape[0])
     amat = np.zeros((mc, mc))
     qv = np.empty(mc)
     for p in range(mc):
         c = rows[p]
         qv[p] = _normal_speed(v, pi[c], pj[c], pnx[c], pnz[c]) - pb[c]
-        for r in range(p, mc):
-            d = rows[r]
-            s = 0.0
-            ndot = pnx[c] * pnx[d] + pnz[c] * pnz[d]
-            if pi[c] == pi[d]:
-                s += ndot
-            if pj[c] >= 0 and pj[c] == pj[d]:
-                s += ndot
-            if pj[d] >= 0 and pi[c] == pj[d]:
-                s -= ndot
-            if pj[c] >= 0 and pj[c] == pi[d]:
-                s -= ndot
-            amat[p, r] = s
-            amat[r, p] = s
-    active = np.empty(mc, np.bool_)
     for p in range(mc):
-        active[p] = qv[p] < 0.0
+        c = rows[p]
+        # the rows sharing a sphere with row p (A is zero elsewhere)
+        for sph in (pi[c], pj[c]):
+            if sph < 0:
+                continue
+            for t in range(start[sph], start[sph + 1]):
+                r = of[t]
+                if r < p:
+                    continue
+                d = rows[r]
+                s = 0.0
+                ndot = pnx[c] * pnx[d] + pnz[c] * pnz[d]
+                if pi[c] == pi[d]:
+                    s += ndot
+                if pj[c] >= 0 and pj[c] == pj[d]:
+                    s += ndot
+                if pj[d] >= 0 and pi[c] == pj[d]:
+                    s -= ndot
+                if pj[c] >= 0 and pj[c] == pi[d]:
+                    s -= ndot
+                amat[p, r] = s  # (a pair sharing both spheres is reached twice: same s)
+                amat[r, p] = s
+    for p in range(mc):
+        amat[p, p] += REST_REG
+    active = np.empty(mc, np.bool_)
+    warm = False
+    for p in range(mc):
+        active[p] = ((flags[rows[p]] >> bit) & 1) == 1
+        warm = warm or active[p]
+    if not warm:
+        for p in range(mc):
+            active[p] = qv[p] < 0.0
     x = np.zeros(mc)
     w = np.empty(mc)
     sub = np.empty((mc, mc))
     rhs = np.empty(mc)
     idx = np.empty(mc, np.int64)
+    env = np.empty(mc, np.int64)
     best_bad = mc + 1
     chances = 3
     ok = False
-    for _ in range(10 * mc + 10):
+    for _ in range(REST_PIVOTS):
         k = 0
         for p in range(mc):
             if active[p]:
@@ -803,33 +928,35 @@ def _lcp_direct(v, rows, pi, pj, pnx, pnz, pb, lam, tol):
                 k += 1
         for a_ in range(k):
             rhs[a_] = -qv[idx[a_]]
+            env[a_] = a_
             for b_ in range(k):
                 sub[a_, b_] = amat[idx[a_], idx[b_]]
-            sub[a_, a_] += REST_REG
-        if not _cholesky(sub, k):
+                if b_ < env[a_] and sub[a_, b_] != 0.0:
+                    env[a_] = b_
+        if not _envelope_cholesky(sub, k, env):
             break
-        _cholesky_solve(sub, rhs, k)
+        _envelope_solve(sub, rhs, k, env)
         x[:] = 0.0
         for a_ in range(k):
             x[idx[a_]] = rhs[a_]
-        for _r in range(2):
-            # iterative refinement against the unregularised A
-            for a_ in range(k):
-                s = -qv[idx[a_]]
-                for b_ in range(k):
-                    s -= amat[idx[a_], idx[b_]] * x[idx[b_]]
-                rhs[a_] = s
-            _cholesky_solve(sub, rhs, k)
-            for a_ in range(k):
-                x[idx[a_]] += rhs[a_]
         bad = 0
         last = -1
+        # round-off of the solve: a degenerate row (x = w = 0) must not flip forever
+        xtol = 1e-14 * max(1.0, np.abs(x).max())
+        wtol = 1e-3 * tol
         for p in range(mc):
-            s = qv[p]
-            for r in range(mc):
-                s += amat[p, r] * x[r]
+            c = rows[p]
+            s = qv[p] + REST_REG * x[p]
+            for sph in (pi[c], pj[c]):
+                if sph < 0:
+                    continue
+                for t in range(start[sph], start[sph + 1]):
+                    r = of[t]
+                    if r != p:
+                        s += amat[p, r] * x[r]
+            s += (amat[p, p] - REST_REG) * x[p]
             w[p] = s
-            if (active[p] and x[p] < 0.0) or (not active[p] and s < -tol):
+            if (active[p] and x[p] < -xtol) or (not active[p] and s < -wtol):
                 bad += 1
                 last = p
         if bad == 0:
@@ -845,7 +972,7 @@ def _lcp_direct(v, rows, pi, pj, pnx, pnz, pb, lam, tol):
         else:
             flip_all = False
         for p in range(mc):
-            wrong = (active[p] and x[p] < 0.0) or (not active[p] and w[p] < -tol)
+            wrong = (active[p] and x[p] < -xtol) or (not active[p] and w[p] < -wtol)
             if wrong and (flip_all or p == last):
                 active[p] = not active[p]
     if not ok:
@@ -854,18 +981,28 @@ def _lcp_direct(v, rows, pi, pj, pnx, pnz, pb, lam, tol):
         c = rows[q]
         lam[c] = max(0.0, x[q])
         _push(v, pi[c], pj[c], pnx[c], pnz[c], lam[c])
+        if lam[c] > 0.0:
+            flags[c] |= 1 << bit
+        else:
+            flags[c] &= ~(1 << bit)
+    if ok:
+        for q in range(mc):
+            c = rows[q]
+            ok = ok and pb[c] - _normal_speed(v, pi[c], pj[c], pnx[c], pnz[c]) <= tol
     return ok
 
 
 @njit(cache=True)
-def _project_rest(v, pi, pj, pnx, pnz, pb, m, first, order, hard, sa, sb):
+def _project_rest(v, pi, pj, pnx, pnz, pb, m, first, order, flags, bit, sa, sb):
     """Hold every resting cluster's contacts on v (:func:`_lcp_pgs`, then
     :func:`_lcp_direct` where Gauss-Seidel does not converge in REST_SWEEPS).
 
-    ``hard`` (N bools) marks the spheres of clusters that needed the direct
-    solve before in this step: such a cluster goes to it at once. With
-    ``sa`` >= 0 only the clusters holding sphere ``sa`` or ``sb`` are
-    projected (after an impulse on those two, the others are unchanged).
+    ``flags`` (one int per row, kept with the resting pairs): bit ``bit``
+    marks the rows that pushed in the last direct solve (its first guess),
+    bit REST_HARD a cluster that needed the direct solve, which then goes
+    to it at once. With ``sa`` >= 0 only the clusters holding sphere ``sa``
+    or ``sb`` are projected (after an impulse on those two, the others are
+    unchanged).
 
     Returns (kinetic energy removed per sphere mass (U0^2), the largest
     violation max(b_c - u_c) left (U0), clusters solved directly).
@@ -879,7 +1016,7 @@ def _project_rest(v, pi, pj, pnx, pnz, pb, m, first, order, hard, sa, sb):
         known_hard = False
         mine = sa < 0
         for c in rows:
-            if hard[pi[c]] or (pj[c] >= 0 and hard[pj[c]]):
+            if ((flags[c] >> REST_HARD) & 1) == 1:
                 known_hard = True
             if pi[c] == sa or pi[c] == sb or pj[c] == sa or pj[c] == sb:
                 mine = True
@@ -888,19 +1025,22 @@ def _project_rest(v, pi, pj, pnx, pnz, pb, m, first, order, hard, sa, sb):
         if known_hard or not _lcp_pgs(v, rows, pi, pj, pnx, pnz, pb, lam, REST_TOL,
                                       REST_SWEEPS):
             direct += 1
+            warm = False
             for c in rows:
-                hard[pi[c]] = True
-                if pj[c] >= 0:
-                    hard[pj[c]] = True
-            if not _lcp_direct(v, rows, pi, pj, pnx, pnz, pb, lam, 0.01 * REST_TOL):
-                _lcp_pgs(v, rows, pi, pj, pnx, pnz, pb, lam, REST_TOL, 10 * REST_SWEEPS)
+                warm = warm or ((flags[c] >> bit) & 1) == 1
+            for c in rows:
+                flags[c] |= 1 << REST_HARD
+                if not warm and lam[c] > 0.0:
+                    flags[c] |= 1 << bit  # Gauss-Seidel's pushing rows: the first guess
+            if not _lcp_direct(v, rows, pi, pj, pnx, pnz, pb, lam, REST_TOL, flags, bit):
+                _lcp_pgs(v, rows, pi, pj, pnx, pnz, pb, lam, REST_TOL, REST_SWEEPS)
         for c in rows:
             worst = max(worst, pb[c] - _normal_speed(v, pi[c], pj[c], pnx[c], pnz[c]))
     return ke - _kinetic(v), worst, direct
 
 
 @njit(cache=True)
-def _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz, dt, rmark, rcount, on_vt, hard,
+def _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz, dt, rmark, rcount, on_vt,
                   sa=-1, sb=-1):
     """Resting constraints on v and (``on_vt``) on vtc = vt; marks every resting pair.
 
@@ -916,22 +1056,24 @@ def _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz, dt, rmark, rcount,
     projection leaves (the largest violation is returned) shows at the end
     of the step as overlap, which is measured and repaired like any other.
 
-    ``hard``, ``sa``, ``sb``: as in :func:`_project_rest` (``sa``, ``sb``
-    only with ``on_vt`` False).
+    ``sa``, ``sb``: as in :func:`_project_rest` (only with ``on_vt``
+    False); the flags of :func:`_project_rest` are column 2 of ``rest``
+    (bit 0 for v, bit 1 for v_t).
 
     Returns (kinetic energy the projection of v removed, per sphere mass,
     U0^2; the largest violation left on v or vtc, U0).
     """
     pi, pj, pnx, pnz, pb = _rest_rows(xz, wall, rest, n_rest, lx, lz, dt)
     first, order = _components(xz.shape[0], pi, pj, n_rest)
-    removed, worst, _ = _project_rest(v, pi, pj, pnx, pnz, pb, n_rest, first, order, hard,
+    flags = rest[:n_rest, 2]
+    removed, worst, _ = _project_rest(v, pi, pj, pnx, pnz, pb, n_rest, first, order, flags, 0,
                                       -1 if on_vt else sa, sb)
     if on_vt:
         for i in range(vt.shape[0]):
             vtc[i, 0] = vt[i, 0]
             vtc[i, 1] = vt[i, 1]
-        _, worst_t, _ = _project_rest(vtc, pi, pj, pnx, pnz, pb, n_rest, first, order, hard,
-                                      -1, -1)
+        _, worst_t, _ = _project_rest(vtc, pi, pj, pnx, pnz, pb, n_rest, first, order, flags,
+                                      1, -1, -1)
         worst = max(worst, worst_t)
     rcount[:] = 0
     for c in range(n_rest):
@@ -987,8 +1129,8 @@ def _remember(hist, hpos, i, code):
 
 
 @njit(cache=True)
-def repair_overlaps(xz, wall, lx, lz):
-    """Push overlapping pairs apart to contact.
+def _repair(xz, wall, lx, lz, rmark, rcount):
+    """:func:`repair_overlaps`, leaving resting pairs (``rmark``) within REST_SLOP alone.
 
     Returns (number of pairs pushed, deepest overlap found, units of a).
 
@@ -1011,7 +1153,8 @@ def repair_overlaps(xz, wall, lx, lz):
             r = math.sqrt(dx * dx + dz * dz)
             if r < 2.0 and r > 0.0:
                 depth = max(depth, 2.0 - r)
-            if r < 2.0 - REPAIR_DEPTH and r > 0.0:
+            slop = REST_SLOP if rcount[i] > 0 and _is_resting(rmark, rcount, i, j) else REPAIR_DEPTH
+            if r < 2.0 - slop and r > 0.0:
                 push = 0.5 * (2.0 - r)
                 xz[i, 0] += push * dx / r
                 xz[i, 1] += push * dz / r
@@ -1024,11 +1167,28 @@ def repair_overlaps(xz, wall, lx, lz):
             r = math.sqrt(dx * dx + dz * dz)
             if r < 2.0 and r > 0.0:
                 depth = max(depth, 2.0 - r)
-            if r < 2.0 - REPAIR_DEPTH and r > 0.0:
+            slop = (REST_SLOP if rcount[i] > 0 and _is_resting(rmark, rcount, i, -2 - k)
+                    else REPAIR_DEPTH)
+            if r < 2.0 - slop and r > 0.0:
                 xz[i, 0] += (2.0 - r) * dx / r
                 xz[i, 1] += (2.0 - r) * dz / r
                 count += 1
     return count, depth
+
+
+@njit(cache=True)
+def repair_overlaps(xz, wall, lx, lz):
+    """Push overlapping pairs apart to contact.
+
+    Returns (number of pairs pushed, deepest overlap found, units of a).
+
+    A safety net only, run at the end of a step when the event cap was hit
+    or a contact search did not converge (or every step on request): the
+    event sweep otherwise keeps every gap >= -1e-12. The count is reported
+    by the simulation and tested to stay zero in the paper runs.
+    """
+    return _repair(xz, wall, lx, lz, np.empty((xz.shape[0], 1), np.int64),
+                   np.zeros(xz.shape[0], np.int64))
 
 
 @njit(cache=True, nogil=True)
@@ -1068,9 +1228,11 @@ def advance_contacts(xz, v, vt, wall, lx, lz, st, dt, max_events, check, rest_sp
         second contact within one step, comes to rest (module docstring).
     wet : bool
         Restitution rule: False elastic, True wet (:func:`restitution`).
-    rest : (K, 2) int64 array
-        Resting pairs (i, j), i < j, j <= -2 for wall sphere -2 - j; rows
-        [0, n_rest) are valid on entry and on exit. K caps their number.
+    rest : (K, 3) int64 array
+        Resting pairs (i, j, flags), i < j, j <= -2 for wall sphere -2 - j;
+        flags: the pair pushed in the last direct solve of v (bit 0) and of
+        v_t (bit 1), its cluster needed that solve (bit 2). Rows [0,
+        n_rest) are valid on entry and on exit. K caps their number.
     n_rest : int
     stats : (>= 3,) float array
         Accumulates [0] steps that hit ``max_events``, [1] kinetic energy
@@ -1095,13 +1257,12 @@ def advance_contacts(xz, v, vt, wall, lx, lz, st, dt, max_events, check, rest_sp
     rmark = np.empty((n, REST_MARKS), np.int64)
     rcount = np.zeros(n, np.int64)
     vtc = vt
-    hard = np.zeros(n, np.bool_)
     if resting:
         vtc = vt.copy()
         n_rest = _prune_rest(xz, wall, rest, n_rest, lx, lz)
         if n_rest > 0:
             stats[1] += _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz, dt, rmark,
-                                      rcount, True, hard)[0]
+                                      rcount, True)[0]
     else:
         n_rest = 0
     hist = np.full((n, REST_HISTORY), -1, np.int64)  # -1 is no partner's code
@@ -1129,17 +1290,18 @@ def advance_contacts(xz, v, vt, wall, lx, lz, st, dt, max_events, check, rest_sp
             if (again or e * un < rest_speed) and room:
                 rest[n_rest, 0] = i
                 rest[n_rest, 1] = j
+                rest[n_rest, 2] = 0
                 n_rest += 1
                 stats[2] += 1
                 stats[1] += _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz, dt,
-                                          rmark, rcount, True, hard)[0]
+                                          rmark, rcount, True)[0]
             else:
                 _resolve_e(xz, v, wall, i, j, lx, lz, e)
                 if _rests(rmark, rcount, i) or (j >= 0 and _rests(rmark, rcount, j)):
                     # an impulse on a sphere of a resting cluster must not
                     # drive it into its resting partners either
                     stats[1] += _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz,
-                                              dt, rmark, rcount, False, hard, i, j)[0]
+                                              dt, rmark, rcount, False, i, j)[0]
         elif elastic:
             _resolve(xz, v, wall, i, j, lx, lz, st, wet, -1.0)
         else:
@@ -1155,11 +1317,11 @@ def advance_contacts(xz, v, vt, wall, lx, lz, st, dt, max_events, check, rest_sp
     if n_rest > 0:
         # resting pairs are no events: their overlap is measured here
         rest_depth = _rest_overlap(xz, wall, rest, n_rest, lx, lz)
-        if rest_depth > REPAIR_DEPTH:
+        if rest_depth > REST_SLOP:
             check = True
         depth = rest_depth
     if check:
-        repairs, depth_all = repair_overlaps(xz, wall, lx, lz)
+        repairs, depth_all = _repair(xz, wall, lx, lz, rmark, rcount)
         depth = max(depth, depth_all)
     for i in range(n):
         xz[i, 0] = wrap(xz[i, 0], lx)
@@ -1175,7 +1337,7 @@ def advance(xz, v, vt, wall, lx, lz, st, dt, max_events, check=False):
     """
     stats = np.zeros(3)
     ev, rep, depth, _ = advance_contacts(xz, v, vt, wall, lx, lz, st, dt, max_events, check,
-                                         0.0, False, np.zeros((0, 2), np.int64), 0, stats)
+                                         0.0, False, np.zeros((0, 3), np.int64), 0, stats)
     return ev, rep, depth
 
 

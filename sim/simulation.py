@@ -175,7 +175,7 @@ class Simulation:
                                  float(h.r_lub), float(h.gap_min))
         n_all = params.n + len(self._wall)
         # resting pairs: at most 6 mobile and 2 wall contacts per sphere
-        self._rest = np.zeros((4 * params.n + 16, 2), dtype=np.int64)
+        self._rest = np.zeros((4 * params.n + 16, 3), dtype=np.int64)
         self._rest_args = (float(params.rest_speed), params.restitution == "wet", self._rest)
         self._work = (np.zeros((n_all, 2)), np.zeros((2 * n_all, 2 * n_all)),
                       np.zeros(2 * params.n), np.zeros((params.n, 2)))
@@ -270,7 +270,7 @@ class Simulation:
 
     def resting_pairs(self):
         """(K, 2) int64 resting pairs (i, j); j <= -2 is wall sphere -2 - j."""
-        return self._rest[:self._n_rest].copy()
+        return self._rest[:self._n_rest, :2].copy()
 
     def min_gap(self):
         """Smallest surface gap over all pairs (images and wall included)."""
@@ -502,7 +502,11 @@ class Simulation:
         self.n_repairs = int(state["n_repairs"])
         self.max_overlap = float(state.get("max_overlap", 0.0))
         # states saved before resting existed have none of these
-        rest = np.asarray(state.get("rest", np.zeros((0, 2))), dtype=np.int64).reshape(-1, 2)
+        rest = np.asarray(state.get("rest", np.zeros((0, 3))), dtype=np.int64)
+        if rest.size and rest.ndim == 2 and rest.shape[1] == 2:
+            # a state saved before the pairs kept their solver flags: none set
+            rest = np.column_stack([rest, np.zeros(len(rest), np.int64)])
+        rest = rest.reshape(-1, 3)
         if len(rest) > len(self._rest):
             raise ValueError(f"state holds {len(rest)} resting pairs, more than the "
                              f"{len(self._rest)} N = {params.n} allows")

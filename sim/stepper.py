@@ -115,7 +115,7 @@ def run_steps(n_steps, xz, v, vt, xz_vt, wall, work_xz, work_m, work_rhs, work_v
     rest_speed : float
     wet : bool
         Resting threshold and restitution rule (:func:`sim.collisions.advance_contacts`).
-    rest : (K, 2) int64 array
+    rest : (K, 3) int64 array
         Resting pairs; the first out[10] rows are valid (read and written).
     out : (11,) float array
         Running totals, kept current after every step (so that they hold

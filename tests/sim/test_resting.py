@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from sim import SimParams, Simulation
-from sim.collisions import REST_GAP, WET_STOKES, advance_contacts, restitution
+from sim.collisions import REST_GAP, REST_SLOP, WET_STOKES, advance_contacts, restitution
 
 NO_WALL = np.zeros((0, 2))
 #: the resting threshold of these tests, U0
@@ -17,7 +17,7 @@ def _run(xz, v, vt, st, steps, dt=0.1, lx=6.0, lz=80.0, rest_speed=0.01, wet=Fal
          wall=NO_WALL, max_events=10_000, rest=None, n_rest=0, repairs_ok=False):
     """Steps of the collision kernel with v_t held; returns events, rests and stats."""
     if rest is None:
-        rest = np.zeros((4 * len(xz) + 16, 2), np.int64)
+        rest = np.zeros((4 * len(xz) + 16, 3), np.int64)
     stats = np.zeros(3)
     events = 0
     worst = np.inf
@@ -41,7 +41,7 @@ def _pressed_pair():
 def test_pressed_pair_comes_to_rest_within_a_few_events():
     xz, v, vt = _pressed_pair()
     events, n_rest, rest, stats, _ = _run(xz, v, vt, 10.0, 2000)
-    assert n_rest == 1 and tuple(rest[0]) == (0, 1)
+    assert n_rest == 1 and tuple(rest[0, :2]) == (0, 1)
     # elastic bounces, each slower than the last (drag), until the rebound
     # is below rest_speed: 30 of them from the 0.2 U0 first impact
     assert events <= 40
@@ -102,7 +102,7 @@ def test_resting_on_a_wall_sphere():
     v = np.array([[0.0, -1.0]])
     vt = v.copy()
     events, n_rest, rest, _, _ = _run(xz, v, vt, 10.0, 2000, wall=wall)
-    assert n_rest == 1 and tuple(rest[0]) == (0, -2)
+    assert n_rest == 1 and tuple(rest[0, :2]) == (0, -2)
     assert events <= 200  # measured: 150 bounces from the 1 U0 first impact, then at rest
     assert abs(np.hypot(*(xz[0] - wall[0])) - 2.0) < 1e-10
     assert abs(v[0, 1]) < 1e-12
@@ -146,7 +146,7 @@ def test_event_cap_is_counted():
     v = 3.0 * rng.normal(size=(60, 2))
     stats = np.zeros(3)
     ev, rep, depth, _ = advance_contacts(xz, v, v.copy(), NO_WALL, 6.0, 80.0, math.inf, 1.0, 5,
-                                         False, 0.01, False, np.zeros((256, 2), np.int64), 0,
+                                         False, 0.01, False, np.zeros((256, 3), np.int64), 0,
                                          stats)
     assert ev == 5 and stats[0] == 1.0
 
@@ -215,10 +215,14 @@ def test_closed_ring_is_solved_exactly_where_gauss_seidel_stalls():
     v, lam = v0.copy(), np.zeros(3)
     assert not _lcp_pgs(v, rows, pi, pj, pnx, pnz, pb, lam, REST_TOL, REST_SWEEPS)
     v, lam = v0.copy(), np.zeros(3)
-    assert _lcp_direct(v, rows, pi, pj, pnx, pnz, pb, lam, 0.01 * REST_TOL)
-    assert _kkt_violation(v0, v, pi, pj, pnx, pnz, pb, lam) < 1e-11
+    assert _lcp_direct(v, rows, pi, pj, pnx, pnz, pb, lam, REST_TOL, np.zeros(3, np.int64), 0)
+    # (A + 1e-12 I is solved: u moves by at most 1e-12 lambda, lambda ~ 67 here)
+    assert _kkt_violation(v0, v, pi, pj, pnx, pnz, pb, lam) < 1e-10
     # the ring is locked: it settles as one, at the mean of its speeds
-    assert np.ptp(v[:, 1]) < 1e-9
+    # to the solver's accuracy: the normal speeds are held to REST_REG lambda
+    # (6.7e-11 U0 here), which at normals 5e-5 off the x axis leaves the
+    # settling speeds 2.0e-6 apart (measured); they start 1e-2 apart
+    assert np.ptp(v[:, 1]) < 1e-5
     assert abs(v[:, 1].mean() - v0[:, 1].mean()) < 1e-12  # normal impulses keep momentum
 
 
@@ -241,7 +245,7 @@ def test_projection_of_random_clusters_meets_its_optimality_conditions():
         v0 = rng.normal(size=(n, 2))
         v = v0.copy()
         removed, worst, _ = _project_rest(v, pi, pj, pnx, pnz, pb, len(rest), first, order,
-                                            np.zeros(n, np.bool_), -1, -1)
+                                            np.zeros(len(rest), np.int64), 0, -1, -1)
         assert worst < 1e-10
         # the projection removes energy and moves v the least: any other
         # feasible velocity (here a rigid translation of the packing) is farther
@@ -278,7 +282,7 @@ def test_pressed_triangular_packing_rests_without_a_storm():
     assert stats[0] == 0  # no step hit the event cap
     assert late < 10 * 600
     assert n_rest >= 30  # of the 33 contacts of the closed packing
-    assert worst > -1e-10  # deepest overlap at the end of any step
+    assert worst > -REST_SLOP  # deepest overlap at the end of any step (measured 3.3e-10)
     # the packing settles nearly as one (measured spread 4e-5 to 8e-5 U0;
     # without resting 2e-3 to 2e-2)
     assert np.ptp(v[:, 1]) < 1e-3
