@@ -48,34 +48,76 @@ So M(d) = C [G(dz) + 1/(3 Lz)] e_xx (all pairs, exactly) +
 
 Stokesian dynamics (Brady & Bossis 1988, force-only, as :mod:`sim.hydro`):
 (M^-1 + L) v = F with L the lubrication corrections of :mod:`sim.resistance`
-(pairs within r_lub, found among the same z-sorted neighbours). Written
-without M^-1 as an augmented sparse system in the far-field forces G, the
-velocities v and the mean-mode field psi_k = sum_j G_x,j G(z_k - z_j) at
-the spheres:
+(pairs within r_lub, found among the same z-sorted neighbours). Without
+M^-1, in the far-field forces G (v = M G):
 
-    v - M_loc G - C (psi + S / (3 Lz)) e_x = 0,
-    G + L v = F (mobile spheres),   v = 0 (fixed spheres: G free),
+    T G = F,   T G = G + L M G on a mobile sphere (fixed partners' v = 0),
+               T G = (M G)_k on a fixed one (v_k = 0, its G free),
 
-where psi is the zero-mean periodic solution of psi'' = S / Lz with a jump
--G_x,k of psi' at each sphere (S = sum G_x): the defining 1D problem of the
-Green's function G, written in z order through the mean slopes s_k between
-neighbours, so that no row divides by a gap. The velocities are eliminated
-(v = M_loc G + C (psi + S / (3 Lz)) e_x substituted into the force balance,
-:func:`_assemble_reduced`), leaving four unknowns per sphere. Every row
-couples z-neighbours only, apart from S and the zero-mean row, and a sparse
-LU (SuperLU; X. S. Li, ACM TOMS 31, 302, 2005) factorises it; the cyclic
-wrap in z is an ordinary fill-in for its minimum-degree ordering. (Writing
-the mean mode instead through prefix sums c_k = sum_{j<k} G_x,j, the
-semiseparable form, gives the same product but an LU that is unstable
-without pivoting and fills in with it.) The solution is then checked and,
-if needed, refined by right-preconditioned GMRES (Saad & Schultz 1986) on
-the exact operator, the factorisation as preconditioner (as the
-near-field preconditioner of accelerated Stokesian dynamics, Sierou &
-Brady 2001, but here of the whole system), until the relative residual
-||b - A x|| / ||b|| is at most ``rtol``; a solve that does not get there
-raises :class:`sim.linalg.HydroError`. The rpy level without fixed spheres
-needs no solve: v = M F is one pass over the pairs (F = -e_z has no x
-component, so the mean mode drops out).
+solved by right-preconditioned restarted GMRES (Saad & Schultz 1986) on the
+exact T, applied without a matrix in O(N) (:func:`_apply_op`: the local
+pairs, the lubrication pairs, and the mean mode by the running sums of its
+1D problem, :func:`_mean_field`), until ||F - T G|| / ||F|| <= ``rtol``.
+The preconditioner (as the near-field preconditioner of accelerated
+Stokesian dynamics, Sierou & Brady 2001, but with the mean mode in it) is
+T with the far field cut to pairs closer than ``z_precond`` in z, solved
+exactly through an augmented system: the mean-mode field psi_k = sum_j
+G_x,j G(z_k - z_j) at the spheres is the zero-mean periodic solution of
+psi'' = S / Lz with a jump -G_x,k of psi' at each sphere (S = sum G_x),
+written in z order through the mean slopes s_k between neighbours (no row
+divides by a gap, so coincident z are harmless); v is eliminated, leaving
+four unknowns per sphere (:func:`_assemble_reduced`). In z order every row
+couples z-neighbours only: the matrix is banded with a variable width,
+apart from the zero-mean and S rows, S's column and the cyclic wrap. So:
+
+- the z order starts after the widest gap between neighbours (the cut),
+  and the preconditioner drops the pairs that wrap across it (with the
+  bench's random pipes none closer than ``z_precond``); the 1D problem's
+  own wrap, the zero-mean and S rows and S's column are kept and stored as
+  long rows and columns;
+- it is stored as a skyline (the envelope of each row's lower part and each
+  column's upper part; :func:`_sky_assemble`) and factorised by LU without
+  pivoting inside it (:func:`_sky_lu`): no fill outside the envelope, no
+  symbolic analysis, O(N) work and memory. The zero-mean row, the cyclic
+  link of psi and the S row come last and pivot on psi_{n-1}, s_0 and S
+  (:func:`_sky_row`), so no pivot leans on the lubrication being non-zero;
+- where pairs do wrap across the cut (always with the wall, a column of
+  touching fixed spheres), a multiplicative Schwarz step after each skyline
+  solve solves T exactly on the spheres within ``patch_reach`` of the cut
+  (:func:`_cut_patch`).
+
+Should the skyline LU break down (a zero pivot; one sphere) or GMRES not
+converge within ``maxiter - FALLBACK_RESERVE`` applications, the previous
+path serves: SuperLU (X. S. Li, ACM TOMS 31, 302, 2005) of the whole
+augmented system with minimum-degree ordering, refined by GMRES on it. A
+solve that gets to ``rtol`` neither way raises :class:`sim.linalg.HydroError`:
+every answer returned has its true residual checked. The rpy level without
+fixed spheres needs no solve: v = M F is one pass over the pairs (F = -e_z
+has no x component, so the mean mode drops out).
+
+Measured (one thread, CPU time, N = 3840 in 6 x 2 x 10240, the
+configuration of ``granviz bench pipe``; medians of 7):
+
+- SuperLU of the whole system (the path before the skyline): 80 ms for the
+  solve, 687 k factor entries (~0.1 us each); the skyline LU of the same
+  whole system (``z_precond=None``): 9.5 ms for 742 k entries, 2 GMRES
+  applications, 16.7 ms for the solve.
+- ``z_precond`` 4, 6, 8, 10, 12, 16 a: 9, 6, 4, 4, 3, 2 applications, the
+  solve 9.2, 8.6, **8.2**, 9.2, 9.8, 11.4 ms (assembly 1.5-3.2 ms, LU
+  1.8-5.6 ms, GMRES 2.6-5.9 ms). Clustered configurations want more of the
+  near field: the test's clusters (N = 300) take 201 (no convergence), 10,
+  8, 5, 3 applications at 4, 6, 8, 10, 14 a, a 50-sphere plug 13, 10, 8
+  at 6, 8, 10 a. 8 a is the default: 4-6 applications over 20 000 steps
+  (t = 2000 a/U0) of an N = 300, St' = 10 run as its clusters formed,
+  never the fallback.
+- Adding the far-field pairs inside each cluster (pairs closer than 2.1 a,
+  connected) to the preconditioner: the plug from 10 to 6 applications at
+  8 a for 38 % more factor entries, but from 13 to 21 at 6 a; not taken.
+- The wall (N = 120-1200 plus Lz / 2 fixed spheres): 9-14 applications
+  without the Schwarz step, 5-7 with it (reach 8-24 a alike; 12 a taken);
+  at N = 1200 the solve from 24 to 17 ms.
+- The skyline LU is backward stable on these systems: ||A x - b|| /
+  (||A|| ||x||) ~ 1e-15 for random, wall and clustered (cond 2.4e7) ones.
 """
 
 from __future__ import annotations
@@ -306,17 +348,18 @@ def _fill_window(z, lz, cut, pi, pj):
 
 
 @njit(cache=True, nogil=True)
-def _pair_mobility(x, z, pi, pj, table, hx, hz, lx, lz, out):
+def _pair_mobility(x, z, pi, pj, table, hx, hz, lx, lz, out, want_xx=True):
     """RPY_free + U of every pair (npair, 3) = (xx, xz, zz): the local far field.
 
     Table interpolation as :func:`sim.mobility.pair_block` (bicubic
-    Lagrange; overlap form of RPY for r < 2), with dz the minimum image.
+    Lagrange; overlap form of RPY for r < 2), with dz the minimum image;
+    ``want_xx`` False leaves xx at 0 (settling without fixed spheres).
     """
     for q in range(pi.shape[0]):
         i = pi[q]
         j = pj[q]
         dz = minimum_image(z[i] - z[j], lz)
-        mxx, mxz, mzz = pair_block(x[i] - x[j], dz, table, hx, hz, lx, _NO_WRAP)
+        mxx, mxz, mzz = pair_block(x[i] - x[j], dz, table, hx, hz, lx, _NO_WRAP, want_xx)
         out[q, 0] = mxx
         out[q, 1] = mxz
         out[q, 2] = mzz
@@ -374,6 +417,36 @@ def _pair_lubrication(x, z, pi, pj, lx, ly, lz, r_lub, gap_min, out):
 
 
 @njit(cache=True, nogil=True)
+def _precondition_pairs(z, pi, pj, lub, z_precond, sd):
+    """Pairs of the skyline preconditioner: (near, lubp, lq).
+
+    near (npair,) bool: far-field pairs closer than ``z_precond`` in z;
+    lubp (npair,) bool: pairs with lubrication; both without the pairs that
+    wrap across the start of the z order (pj < pi, :func:`_fill_window`);
+    lq: indices of every pair with lubrication (for the exact operator).
+    """
+    npair = pi.shape[0]
+    near = np.empty(npair, np.bool_)
+    lubp = np.zeros(npair, np.bool_)
+    cnt = 0
+    for p in range(npair):
+        inner = pj[p] > pi[p]
+        near[p] = inner and z[pj[p]] - z[pi[p]] < z_precond
+        if sd and not (lub[p, 0] == 0.0 and lub[p, 2] == 0.0 and lub[p, 3] == 0.0
+                       and lub[p, 5] == 0.0):
+            lubp[p] = inner
+            cnt += 1
+    lq = np.empty(cnt, np.int64)
+    cnt = 0
+    for p in range(npair):
+        if sd and not (lub[p, 0] == 0.0 and lub[p, 2] == 0.0 and lub[p, 3] == 0.0
+                       and lub[p, 5] == 0.0):
+            lq[cnt] = p
+            cnt += 1
+    return near, lubp, lq
+
+
+@njit(cache=True, nogil=True)
 def _settle_rpy(pi, pj, mob, szz, n, out):
     """v = M F for F = -e_z on every sphere (N, 2): the mean mode needs F_x, so drops out."""
     for i in range(n):
@@ -389,8 +462,6 @@ def _settle_rpy(pi, pj, mob, szz, n, out):
     return out
 
 
-# Layout of the augmented system: per sphere k (z-sorted) six unknowns
-# [G_x, G_z, v_x, v_z, psi, s] at 6 k, then the total S = sum G_x at 6 n.
 def _gmres(matvec, psolve, b, x, rtol, maxiter, restart=30):
     """Right-preconditioned restarted GMRES (Saad & Schultz 1986) from x.
 
@@ -453,6 +524,15 @@ LU_OPTIONS = {"permc_spec": "MMD_AT_PLUS_A", "diag_pivot_thresh": 1e-4,
               "options": {"SymmetricMode": True}}
 #: the fallback: column minimum degree with partial pivoting (slower, more fill)
 LU_PIVOTED = {"permc_spec": "COLAMD", "diag_pivot_thresh": 1.0}
+#: far-field pairs closer than this in z (units of a) enter the skyline
+#: preconditioner (measured in the module doc)
+Z_PRECOND = 8.0
+#: spheres within this distance (a) of the cut form the patch of the
+#: Schwarz step when pairs wrap across it (measured in the module doc)
+PATCH_REACH = 12.0
+#: preconditioner applications kept back from the skyline GMRES for the
+#: sparse-LU fallback (which needs 1-3)
+FALLBACK_RESERVE = 5
 
 
 class PipeSolver:
@@ -472,29 +552,36 @@ class PipeSolver:
     r_lub, gap_min : float
         Lubrication cut-off and gap floor (as :class:`sim.SimParams`).
     rtol : float
-        Stop when the relative residual ||b - A x|| / ||b|| of the augmented
-        system is at most this.
+        Stop when the relative residual ||F - T G|| / ||F|| of the force
+        balance (:func:`_apply_op`) is at most this.
     maxiter : int
-        Preconditioner applications allowed before :class:`HydroError`.
-    z_precond : float, optional
-        Far-field pairs with |dz| below this enter the factorised
-        preconditioner (default: all pairs within z_cut, i.e. the
-        factorisation is the exact operator and GMRES only checks and
-        refines it).
+        Preconditioner applications allowed before :class:`HydroError`
+        (FALLBACK_RESERVE of them are kept for the sparse-LU fallback).
+    z_precond : float or None
+        Far-field pairs with |dz| below this (units of a) enter the skyline
+        preconditioner; None: every pair within z_cut.
+    patch_reach : float
+        Reach (a) of the Schwarz patch at the cut; 0 turns it off.
 
     Attributes
     ----------
     timings : dict
-        Accumulated seconds in "mobility", "lubrication", "solve".
+        Accumulated wall seconds in "mobility", "lubrication", "solve".
+    solve_parts : dict
+        The "solve" seconds split into "assemble" (the skyline system),
+        "factor" (its LU), "iterate" (GMRES) and "fallback" (sparse LU).
     last : dict
         Of the last solve: "iterations" (preconditioner applications),
         "residual" (relative), "n_pairs" (far-field pairs within z_cut),
-        "n_lub_pairs" (pair images in the lubrication), "lu" (which
-        factorisation served: "fast", or "pivoted" when the fast one failed).
+        "n_lub_pairs" (pair images in the lubrication), "lu" (what served:
+        "skyline", or "fast" / "pivoted" for the sparse-LU fallback),
+        "n_factor" (entries of the skyline factors), "n_wrap_pairs" (pairs
+        across the cut), "n_patch" (spheres in the Schwarz patch).
     """
 
     def __init__(self, box, hydro, n_mobile, *, tol=1e-10, spacing=PIPE_SPACING, r_lub=4.0,
-                 gap_min=1e-6, rtol=1e-10, maxiter=200, z_precond=None):
+                 gap_min=1e-6, rtol=1e-10, maxiter=200, z_precond=Z_PRECOND,
+                 patch_reach=PATCH_REACH):
         self.box = tuple(float(b) for b in box)
         if hydro not in ("rpy", "sd"):
             raise ValueError(f"the pipe path serves hydro 'rpy' and 'sd', got {hydro!r}")
@@ -512,8 +599,11 @@ class PipeSolver:
         self.lub_self = np.array(self_image_block(lx, ly, lz, self.r_lub)[:3]) if hydro == "sd" \
             else np.zeros(3)
         self.timings = {"mobility": 0.0, "lubrication": 0.0, "solve": 0.0}
+        self.solve_parts = {"assemble": 0.0, "factor": 0.0, "iterate": 0.0, "fallback": 0.0}
         self.last = {"iterations": 0, "residual": 0.0, "n_pairs": 0, "n_lub_pairs": 0}
         self.lu_options = dict(LU_OPTIONS)
+        self.restart = 30
+        self.patch_reach = float(patch_reach)
 
     def _sorted(self, xz_all):
         lx, _, lz = self.box
@@ -521,10 +611,22 @@ class PipeSolver:
         z = np.mod(xz_all[:, 1], lz)
         z[z >= lz] -= lz
         order = np.argsort(z, kind="stable")
-        return order, np.ascontiguousarray(x[order]), np.ascontiguousarray(z[order])
+        zs = z[order]
+        if len(zs) > 1:
+            # start the z order after the widest gap (the preconditioner's
+            # cut, see terminal_velocities); z stays increasing, over < Lz
+            gaps = np.diff(zs, append=zs[0] + lz)
+            c = (int(np.argmax(gaps)) + 1) % len(zs)
+            order = np.roll(order, -c)
+            zs = np.concatenate([zs[c:], zs[:c] + lz])
+        return order, np.ascontiguousarray(x[order]), np.ascontiguousarray(zs)
 
-    def pairs(self, xz_all):
-        """(order, x, z, pi, pj, mob): z-sorted centres, pairs within z_cut, their M blocks."""
+    def pairs(self, xz_all, want_xx=True):
+        """(order, x, z, pi, pj, mob): z-sorted centres, pairs within z_cut, their M blocks.
+
+        ``want_xx`` False skips the xx blocks (left 0): settling needs only
+        xz and zz when no sphere is fixed.
+        """
         order, x, z = self._sorted(np.asarray(xz_all, dtype=float))
         t = self.table
         cut = t.z_cut
@@ -533,7 +635,7 @@ class PipeSolver:
         pj = np.empty(npair, np.int64)
         _fill_window(z, self.box[2], cut, pi, pj)
         mob = np.empty((npair, 3))
-        _pair_mobility(x, z, pi, pj, t.table, t.hx, t.hz, self.box[0], self.box[2], mob)
+        _pair_mobility(x, z, pi, pj, t.table, t.hx, t.hz, self.box[0], self.box[2], mob, want_xx)
         return order, x, z, pi, pj, mob
 
     def mobility_matrix(self, xz_all):
@@ -573,23 +675,21 @@ class PipeSolver:
         Raises
         ------
         sim.linalg.HydroError
-            The sparse factorisation is singular, or GMRES does not reach
-            ``rtol`` within ``maxiter`` preconditioner applications.
+            Neither the skyline-preconditioned GMRES nor the sparse-LU
+            fallback reaches ``rtol`` within ``maxiter`` preconditioner
+            applications (or the system is singular).
         """
-        import scipy.sparse as sp
-        from scipy.sparse.linalg import splu
-
         xz_all = np.asarray(xz_all, dtype=float)
         n = len(xz_all)
         nm = self.n_mobile
         lx, ly, lz = self.box
         tm = self.timings
         t0 = time.perf_counter()
-        order, x, z, pi, pj, mob = self.pairs(xz_all)
+        order, x, z, pi, pj, mob = self.pairs(xz_all, want_xx=not (self.hydro == "rpy" and n == nm))
         t1 = time.perf_counter()
         tm["mobility"] += t1 - t0
         self.last = {"iterations": 0, "residual": 0.0, "n_pairs": len(pi), "n_lub_pairs": 0,
-                     "lu": None}
+                     "lu": None, "n_factor": 0, "n_wrap_pairs": 0, "n_patch": 0}
         if self.hydro == "rpy" and n == nm:
             out = np.empty((n, 2))
             _settle_rpy(pi, pj, mob, self.table.self_zz, n, out)
@@ -605,46 +705,21 @@ class PipeSolver:
         t2 = time.perf_counter()
         tm["lubrication"] += t2 - t1
         fixed = order >= nm
-        size = 4 * n + 1
-        cm = 6.0 * math.pi / (lx * ly)
-        tab = self.table
-        args = (tab.self_xx, tab.self_zz, lub, self.lub_self, sd)
-        ip, ix, dv = _assemble_reduced(z, lz, cm, fixed, pi, pj, mob, np.ones(len(pi), np.bool_),
-                                       *args)
-        a = sp.csr_matrix((dv, ix, ip), shape=(size, size)).tocsc()
-        if self.z_precond is None or self.z_precond >= tab.z_cut:
-            p = a
-        else:
-            near = np.abs(z[pi] - z[pj])
-            near = np.minimum(near, lz - near) < self.z_precond
-            ip, ix, dv = _assemble_reduced(z, lz, cm, fixed, pi, pj, mob, near, *args)
-            p = sp.csr_matrix((dv, ix, ip), shape=(size, size)).tocsc()
-        b = np.zeros(size)
-        b[4 * np.flatnonzero(~fixed) + 1] = -1.0
-        its = 0
-        res = math.inf
-        best = None
-        err = None
-        # the fast factorisation pivots only on tiny diagonals; should it
-        # fail or leave GMRES short, the partially pivoted one is tried
-        for kind, opts in (("fast", self.lu_options), ("pivoted", LU_PIVOTED)):
-            try:
-                lu = splu(p, **opts)
-            except RuntimeError as exc:
-                err = exc
-                continue
-            with np.errstate(all="ignore"):
-                xs = lu.solve(b)
-                if not np.all(np.isfinite(xs)):
-                    xs = np.zeros(size)
-                xs, r, k = _gmres(a.dot, lu.solve, b, xs, self.rtol, self.maxiter - its)
-            its += k + 1
-            if r < res:  # a fallback without iterations left must not undo progress
-                best, res = xs, r
+        b = np.zeros(2 * n)
+        b[2 * np.flatnonzero(~fixed) + 1] = -1.0
+        g2, res, its = self._solve_skyline(z, fixed, pi, pj, mob, lub, sd, b)
+        self.last["lu"] = "skyline"
+        if not (res <= self.rtol) and its < self.maxiter:
+            t3 = time.perf_counter()
+            g2b, resb, itsb, kind, err = self._solve_sparse_lu(z, fixed, pi, pj, mob, lub, sd,
+                                                               self.maxiter - its)
+            its += itsb
+            if resb < res:
+                g2, res = g2b, resb
                 self.last["lu"] = kind
-            if res <= self.rtol:
-                break
-        xs = best
+            self.solve_parts["fallback"] += time.perf_counter() - t3
+        else:
+            err = None
         self.last["iterations"] = its
         self.last["residual"] = res
         tm["solve"] += time.perf_counter() - t2
@@ -654,10 +729,122 @@ class PipeSolver:
                                  "may overlap or be singular")
             raise HydroError(f"the pipe-path solve did not converge: relative residual {res:.2e} "
                              f"after {its} iterations (tolerance {self.rtol:g})")
-        vs = _velocities(xs, n, pi, pj, mob, tab.self_xx, tab.self_zz, cm, lz, np.empty((n, 2)))
+        tab = self.table
+        vs = _far_velocities(g2, z, lz, 6.0 * math.pi / (lx * ly), tab.self_xx, tab.self_zz, pi,
+                             pj, mob, np.empty(n), np.empty((n, 2)))
         v = np.empty((n, 2))
         v[order] = vs
         return np.ascontiguousarray(v[:nm])
+
+    def _solve_skyline(self, z, fixed, pi, pj, mob, lub, sd, b):
+        """GMRES on T G = F with the skyline preconditioner: (G (2n,), residual, applications).
+
+        The preconditioner is the augmented system (:func:`_sky_assemble`) of
+        the far-field pairs closer than ``z_precond`` in z and of every
+        lubrication pair, less the pairs that cross the cut at the start of
+        the z order (the widest gap); a breakdown of its LU gives an
+        infinite residual and no applications.
+        """
+        lx, ly, lz = self.box
+        tab = self.table
+        sp_ = self.solve_parts
+        if len(z) < 2:
+            return np.zeros_like(b), math.inf, 0  # one sphere: the skyline order needs two
+        t0 = time.perf_counter()
+        cm = 6.0 * math.pi / (lx * ly)
+        zp = tab.z_cut if self.z_precond is None else self.z_precond
+        near, lubp, lq = _precondition_pairs(z, pi, pj, lub, zp, sd)
+        f, lptr, g, uptr, val = _sky_assemble(z, lz, cm, fixed, pi, pj, mob, near, lub, lubp,
+                                              tab.self_xx, tab.self_zz, self.lub_self, sd)
+        t1 = time.perf_counter()
+        sp_["assemble"] += t1 - t0
+        bad = _sky_lu(f, lptr, g, uptr, val)
+        t2 = time.perf_counter()
+        sp_["factor"] += t2 - t1
+        self.last["n_factor"] = int(val.size)
+        self.last["n_wrap_pairs"] = int(np.count_nonzero(pj < pi))
+        if bad >= 0:
+            return np.zeros_like(b), math.inf, 0
+        wrap = pj < pi
+        if self.patch_reach > 0.0 and (np.any(z[pj[wrap]] + lz - z[pi[wrap]] < zp)
+                                       or np.any(pj[lq] < pi[lq])):
+            patch = _cut_patch(z, lz, cm, fixed, pi, pj, mob, lq, lub, self.lub_self,
+                               tab.self_xx, tab.self_zz, sd, self.patch_reach)
+        else:
+            e = np.zeros(0, np.int64)
+            patch = (e, np.zeros((0, 0)), e, e, e)
+        self.last["n_patch"] = len(patch[0]) // 2
+        n = len(z)
+        x0 = _sky_precondition(b, n, f, lptr, g, uptr, val, np.empty(4 * n + 1), np.empty_like(b))
+        if len(patch[0]):
+            _patch_correct(x0, b, z, lz, cm, tab.self_xx, tab.self_zz, pi, pj, mob, lub,
+                           self.lub_self, fixed, sd, *patch, np.empty(n), np.empty(n),
+                           np.empty((n, 2)), np.empty(len(patch[0])))
+        if not np.all(np.isfinite(x0)):
+            return np.zeros_like(b), math.inf, 1
+        budget = max(1, self.maxiter - FALLBACK_RESERVE)
+        xs, res, k = _gmres_sky(b, x0, self.rtol, budget - 1, self.restart, z, lz, cm,
+                                tab.self_xx, tab.self_zz, pi, pj, mob, lq, lub, self.lub_self,
+                                fixed, sd, f, lptr, g, uptr, val, *patch)
+        sp_["iterate"] += time.perf_counter() - t2
+        return xs, res, k + 1
+
+    def _solve_sparse_lu(self, z, fixed, pi, pj, mob, lub, sd, maxiter):
+        """The fallback: SuperLU of the whole augmented system, refined by GMRES on it.
+
+        Returns (G (2n,), residual of T G = F, applications, kind, error).
+        """
+        import scipy.sparse as sp
+        from scipy.sparse.linalg import splu
+
+        lx, ly, lz = self.box
+        n = len(z)
+        size = 4 * n + 1
+        cm = 6.0 * math.pi / (lx * ly)
+        tab = self.table
+        args = (tab.self_xx, tab.self_zz, lub, self.lub_self, sd)
+        ip, ix, dv = _assemble_reduced(z, lz, cm, fixed, pi, pj, mob, np.ones(len(pi), np.bool_),
+                                       *args)
+        a = sp.csr_matrix((dv, ix, ip), shape=(size, size)).tocsc()
+        b = np.zeros(size)
+        b[4 * np.flatnonzero(~fixed) + 1] = -1.0
+        its = 0
+        res = math.inf
+        best = None
+        kind = None
+        err = None
+        # the fast factorisation pivots only on tiny diagonals; should it
+        # fail or leave GMRES short, the partially pivoted one is tried
+        for name, opts in (("fast", self.lu_options), ("pivoted", LU_PIVOTED)):
+            if its >= maxiter:
+                break
+            try:
+                lu = splu(a, **opts)
+            except RuntimeError as exc:
+                err = exc
+                continue
+            with np.errstate(all="ignore"):
+                xs = lu.solve(b)
+                if not np.all(np.isfinite(xs)):
+                    xs = np.zeros(size)
+                xs, r, k = _gmres(a.dot, lu.solve, b, xs, self.rtol, maxiter - its - 1)
+            its += k + 1
+            if r < res:  # a fallback without iterations left must not undo progress
+                best, res, kind = xs, r, name
+            if res <= self.rtol:
+                break
+        if best is None:
+            return np.zeros(2 * n), math.inf, its, kind, err
+        g2 = np.ascontiguousarray(np.column_stack([best[0:4 * n:4], best[1:4 * n:4]]).ravel())
+        # the residual of the force balance itself, as the skyline path reports it
+        lq = _precondition_pairs(z, pi, pj, lub, 0.0, sd)[2]
+        t = _apply_op(g2, z, lz, cm, tab.self_xx, tab.self_zz, pi, pj, mob, lq, lub,
+                      self.lub_self, fixed, sd, np.empty(n), np.empty((n, 2)), np.empty(2 * n))
+        bf = np.zeros(2 * n)
+        bf[2 * np.flatnonzero(~fixed) + 1] = -1.0
+        nb = float(np.linalg.norm(bf))
+        rf = float(np.linalg.norm(bf - t)) / nb if nb > 0.0 else 0.0
+        return g2, max(res, rf), its, kind, err
 
 
 # --------------------------------------------------------------------------
@@ -884,18 +1071,714 @@ def _assemble_reduced(z, lz, cm, fixed, pi, pj, mob, use_mob, sxx, szz, lub, lub
     return indptr, indices[:q], data[:q]
 
 
+# --------------------------------------------------------------------------
+# the exact operator without a matrix, and the skyline preconditioner
+# --------------------------------------------------------------------------
+
 @njit(cache=True, nogil=True)
-def _velocities(x4, n, pi, pj, mob, sxx, szz, cm, lz, out):
-    """v = W x (N, 2): the far-field velocities of the solved forces and mean mode."""
-    s = x4[4 * n]
+def _mean_field(z, lz, g, psi):
+    """psi_k = sum_j g_j G(z_k - z_j) at the z-sorted centres in O(N) (module doc, item 1).
+
+    The 1D problem of the Green's function G, solved by running sums in z
+    order: the mean slopes s_k on (z_k, z_{k+1}) follow from the jumps,
+    s_k = s_{k-1} - g_k + kappa (h_k + h_{k-1}) / 2 (kappa = sum g / Lz), up
+    to one constant fixed by periodicity (sum h_k s_k = 0); psi_{k+1} =
+    psi_k + h_k s_k, up to one constant fixed by the zero mean. Neighbours'
+    differences are formed from local terms only, so the stiff lubrication
+    that multiplies them sees no cancellation of the O(Lz) level of psi.
+
+    Parameters
+    ----------
+    z : (n,) float array
+        Increasing centres spanning less than Lz, units of a.
+    lz : float
+    g : (n,) float array
+        x far-field forces in z order.
+    psi : (n,) float array
+        Output, units of a (times the force unit).
+    """
+    n = z.shape[0]
+    s_tot = 0.0
     for k in range(n):
-        out[k, 0] = sxx * x4[4 * k] + cm * (x4[4 * k + 2] + s / (3.0 * lz))
-        out[k, 1] = szz * x4[4 * k + 1]
+        s_tot += g[k]
+    kap = s_tot / lz
+    hprev = z[0] + lz - z[n - 1]
+    t = 0.0
+    acc = 0.0
+    for k in range(n):
+        hk = z[k + 1] - z[k] if k + 1 < n else z[0] + lz - z[k]
+        t += -g[k] + 0.5 * kap * (hk + hprev)
+        psi[k] = t
+        acc += hk * t
+        hprev = hk
+    sig = -acc / lz
+    q = 0.0
+    mean = 0.0
+    for k in range(n):
+        hk = z[k + 1] - z[k] if k + 1 < n else z[0] + lz - z[k]
+        qn = q + hk * (sig + psi[k])
+        psi[k] = q
+        mean += 0.5 * hk * (q + qn) - kap * hk * hk * hk / 12.0
+        q = qn
+    p0 = -mean / lz
+    for k in range(n):
+        psi[k] += p0
+    return psi
+
+
+@njit(cache=True, nogil=True)
+def _far_velocities(g2, z, lz, cm, sxx, szz, pi, pj, mob, psi, v):
+    """v = M G (n, 2): local pairs, self terms and the exact mean mode; g2 is (2n,)."""
+    n = z.shape[0]
+    gx = np.empty(n)
+    s = 0.0
+    for k in range(n):
+        gx[k] = g2[2 * k]
+        s += gx[k]
+    _mean_field(z, lz, gx, psi)
+    for k in range(n):
+        v[k, 0] = sxx * g2[2 * k] + cm * (psi[k] + s / (3.0 * lz))
+        v[k, 1] = szz * g2[2 * k + 1]
     for p in range(pi.shape[0]):
         i = pi[p]
         j = pj[p]
-        out[i, 0] += mob[p, 0] * x4[4 * j] + mob[p, 1] * x4[4 * j + 1]
-        out[i, 1] += mob[p, 1] * x4[4 * j] + mob[p, 2] * x4[4 * j + 1]
-        out[j, 0] += mob[p, 0] * x4[4 * i] + mob[p, 1] * x4[4 * i + 1]
-        out[j, 1] += mob[p, 1] * x4[4 * i] + mob[p, 2] * x4[4 * i + 1]
+        v[i, 0] += mob[p, 0] * g2[2 * j] + mob[p, 1] * g2[2 * j + 1]
+        v[i, 1] += mob[p, 1] * g2[2 * j] + mob[p, 2] * g2[2 * j + 1]
+        v[j, 0] += mob[p, 0] * g2[2 * i] + mob[p, 1] * g2[2 * i + 1]
+        v[j, 1] += mob[p, 1] * g2[2 * i] + mob[p, 2] * g2[2 * i + 1]
+    return v
+
+
+@njit(cache=True, nogil=True)
+def _apply_op(g2, z, lz, cm, sxx, szz, pi, pj, mob, lq, lub, lub_self, fixed, sd, psi, v, out):
+    """The force balance T G (2n,) of the far-field forces G (2n,), exactly.
+
+    Brady & Bossis (1988) with v = M G: a mobile sphere's row is
+    G_k + sum_j L_kj v_j (v_j = 0 for fixed j), a fixed sphere's row its
+    velocity v_k = (M G)_k (module doc). ``lq`` lists the pairs with a
+    lubrication correction.
+    """
+    n = z.shape[0]
+    _far_velocities(g2, z, lz, cm, sxx, szz, pi, pj, mob, psi, v)
+    for k in range(n):
+        if fixed[k]:
+            out[2 * k] = v[k, 0]
+            out[2 * k + 1] = v[k, 1]
+        else:
+            out[2 * k] = g2[2 * k]
+            out[2 * k + 1] = g2[2 * k + 1]
+            if sd:
+                out[2 * k] += lub_self[0] * v[k, 0] + lub_self[1] * v[k, 1]
+                out[2 * k + 1] += lub_self[1] * v[k, 0] + lub_self[2] * v[k, 1]
+    if sd:
+        for e in range(lq.shape[0]):
+            p = lq[e]
+            i = pi[p]
+            j = pj[p]
+            if not fixed[i]:
+                out[2 * i] += lub[p, 0] * v[i, 0] + lub[p, 1] * v[i, 1]
+                out[2 * i + 1] += lub[p, 1] * v[i, 0] + lub[p, 2] * v[i, 1]
+                if not fixed[j]:
+                    out[2 * i] += lub[p, 3] * v[j, 0] + lub[p, 4] * v[j, 1]
+                    out[2 * i + 1] += lub[p, 4] * v[j, 0] + lub[p, 5] * v[j, 1]
+            if not fixed[j]:
+                out[2 * j] += lub[p, 0] * v[j, 0] + lub[p, 1] * v[j, 1]
+                out[2 * j + 1] += lub[p, 1] * v[j, 0] + lub[p, 2] * v[j, 1]
+                if not fixed[i]:
+                    out[2 * j] += lub[p, 3] * v[i, 0] + lub[p, 4] * v[i, 1]
+                    out[2 * j + 1] += lub[p, 4] * v[i, 0] + lub[p, 5] * v[i, 1]
     return out
+
+
+@njit(cache=True)
+def _sky_col(i, n4):
+    """Position of unknown i of the augmented system (layout of :func:`_assemble_reduced`)
+    in the skyline order: z order, with psi_{n-1}, s_0 and S last (in this order)."""
+    if i < 3:
+        return i
+    if i == 3:
+        return n4 - 1
+    if i < n4 - 2:
+        return i - 1
+    if i == n4 - 2:
+        return n4 - 2
+    if i == n4 - 1:
+        return n4 - 3
+    return n4
+
+
+@njit(cache=True)
+def _sky_row(i, n4):
+    """Position of equation i (layout of :func:`_assemble_reduced`: row 3 is the zero mean,
+    4 k + 2 the link psi_{k+1} - psi_k, 4 n the S row) in the skyline order.
+
+    The zero-mean row, the cyclic link P_{n-1} and the S row come last and
+    pivot on psi_{n-1}, s_0 and S: the links P_0 .. P_{n-2} leave psi only up
+    to a constant, which the zero mean fixes (its pivot is ~ Lz), and the
+    cyclic link then fixes s_0 (pivot ~ -Lz), so no pivot depends on the
+    lubrication to be non-zero.
+    """
+    if i < 3:
+        return i
+    if i == 3:
+        return n4 - 2
+    if i < n4 - 2:
+        return i - 1
+    if i == n4 - 2:
+        return n4 - 1
+    if i == n4 - 1:
+        return n4 - 3
+    return n4
+
+
+@njit(cache=True)
+def _sky_entry(phase, rp, cp, v, meta, val, size):
+    """Phase 0: widen the envelope in ``meta`` = (f, g) to hold (rp, cp); phase 1: add v.
+
+    In phase 1 ``meta`` (2 size + 1,) holds each row's base in the lower
+    part, each column's in the upper part and the diagonal's
+    (:func:`_sky_assemble`); small arrays only, so that the hot assembly
+    loops pass no others.
+    """
+    if phase == 0:
+        if cp < rp:
+            meta[rp] = min(meta[rp], cp)
+        elif rp < cp:
+            meta[size + cp] = min(meta[size + cp], rp)
+    elif cp < rp:
+        val[meta[rp] + cp] += v
+    elif rp < cp:
+        val[meta[size + cp] + rp] += v
+    else:
+        val[meta[2 * size] + rp] += v
+
+
+@njit(cache=True, nogil=True)
+def _sky_fill(phase, z, lz, cm, fixed, mptr, mnb, mpr, mob, lptr_l, lnb, lpr, sxx, szz, lub,
+              lub_self, sd, meta, val):
+    """Visit every entry of the augmented system of :func:`_assemble_reduced` once.
+
+    The same equations (force balance with v eliminated, the 1D problem of
+    the mean mode, the zero-mean and the S rows), for the far-field pairs in
+    the adjacency (mptr, mnb, mpr) and the lubrication pairs in (lptr_l,
+    lnb, lpr), at the positions of :func:`_sky_row` and :func:`_sky_col`;
+    phase 0 finds the envelope, phase 1 adds the values
+    (:func:`_sky_entry`). The force rows of sphere k are I + sum_j L_kj W_j
+    over j = k and its mobile lubrication partners, one 2 x 2 block
+    L_kj M_jl per far-field neighbour l of j (W_j x = v_j, as :func:`_w_row`).
+    """
+    n = z.shape[0]
+    n4 = 4 * n
+    size = n4 + 1
+    s3 = 0.0
+    for k in range(n):
+        kn = k + 1 if k + 1 < n else 0
+        kp = k - 1 if k > 0 else n - 1
+        hk = z[kn] - z[k] if k + 1 < n else z[0] + lz - z[k]
+        hp = z[k] - z[kp] if k > 0 else z[0] + lz - z[n - 1]
+        r0 = _sky_row(4 * k, n4)  # = _sky_col(4 k): forces keep their place
+        if not fixed[k]:
+            _sky_entry(phase, r0, r0, 1.0, meta, val, size)
+            _sky_entry(phase, r0 + 1, r0 + 1, 1.0, meta, val, size)
+        nl = lptr_l[k + 1] - lptr_l[k] if sd and not fixed[k] else 0
+        for e0 in range(-1, nl):
+            if e0 < 0:
+                j = k
+                if fixed[k]:
+                    lxx, lxz, lzz = 1.0, 0.0, 1.0
+                elif sd:
+                    lxx = lub_self[0]
+                    lxz = lub_self[1]
+                    lzz = lub_self[2]
+                    for e in range(lptr_l[k], lptr_l[k + 1]):
+                        p = lpr[e]
+                        lxx += lub[p, 0]
+                        lxz += lub[p, 1]
+                        lzz += lub[p, 2]
+                else:
+                    continue
+            else:
+                j = lnb[lptr_l[k] + e0]
+                if fixed[j]:
+                    continue  # v_j = 0
+                p = lpr[lptr_l[k] + e0]
+                lxx = lub[p, 3]
+                lxz = lub[p, 4]
+                lzz = lub[p, 5]
+            # v_j,x = ... + C (psi_j + S / (3 Lz))
+            cp = _sky_col(4 * j + 2, n4)
+            _sky_entry(phase, r0, cp, lxx * cm, meta, val, size)
+            _sky_entry(phase, r0 + 1, cp, lxz * cm, meta, val, size)
+            _sky_entry(phase, r0, n4, lxx * cm / (3.0 * lz), meta, val, size)
+            _sky_entry(phase, r0 + 1, n4, lxz * cm / (3.0 * lz), meta, val, size)
+            for e in range(mptr[j] - 1, mptr[j + 1]):
+                if e < mptr[j]:
+                    ll = j
+                    mxx, mxz, mzz = sxx, 0.0, szz
+                else:
+                    ll = mnb[e]
+                    p = mpr[e]
+                    mxx = mob[p, 0]
+                    mxz = mob[p, 1]
+                    mzz = mob[p, 2]
+                c0 = _sky_col(4 * ll, n4)
+                _sky_entry(phase, r0, c0, lxx * mxx + lxz * mxz, meta, val, size)
+                _sky_entry(phase, r0, c0 + 1, lxx * mxz + lxz * mzz, meta, val, size)
+                _sky_entry(phase, r0 + 1, c0, lxz * mxx + lzz * mxz, meta, val, size)
+                _sky_entry(phase, r0 + 1, c0 + 1, lxz * mxz + lzz * mzz, meta, val, size)
+        # psi_{k+1} - psi_k - h_k s_k = 0
+        r = _sky_row(4 * k + 2, n4)
+        _sky_entry(phase, r, _sky_col(4 * kn + 2, n4), 1.0, meta, val, size)
+        _sky_entry(phase, r, _sky_col(4 * k + 2, n4), -1.0, meta, val, size)
+        _sky_entry(phase, r, _sky_col(4 * k + 3, n4), -hk, meta, val, size)
+        if k > 0:
+            # s_k - s_{k-1} + G_x,k - kappa (h_k + h_{k-1}) / 2 = 0
+            r = _sky_row(4 * k + 3, n4)
+            _sky_entry(phase, r, _sky_col(4 * k + 3, n4), 1.0, meta, val, size)
+            _sky_entry(phase, r, _sky_col(4 * kp + 3, n4), -1.0, meta, val, size)
+            _sky_entry(phase, r, r0, 1.0, meta, val, size)
+            _sky_entry(phase, r, n4, -(hk + hp) / (2.0 * lz), meta, val, size)
+        # zero mean: sum_k [h_k (psi_k + psi_{k+1}) / 2 - kappa h_k^3 / 12] = 0
+        _sky_entry(phase, n4 - 2, _sky_col(4 * k + 2, n4), 0.5 * (hk + hp), meta, val, size)
+        s3 -= hk * hk * hk / (12.0 * lz)
+        # S - sum G_x = 0
+        _sky_entry(phase, n4, r0, -1.0, meta, val, size)
+    _sky_entry(phase, n4 - 2, n4, s3, meta, val, size)
+    _sky_entry(phase, n4, n4, 1.0, meta, val, size)
+
+
+@njit(cache=True, nogil=True)
+def _sky_assemble(z, lz, cm, fixed, pi, pj, mob, near, lub, lubp, sxx, szz, lub_self, sd):
+    """The augmented system of the far-field pairs with ``near`` and the lubrication
+    pairs with ``lubp`` in skyline (envelope) storage.
+
+    Returns (f, lptr, g, uptr, val): row p of the strictly lower part holds
+    columns f[p] .. p - 1 at val[lptr[p]:lptr[p + 1]], column p of the
+    strictly upper part rows g[p] .. p - 1 at val[uptr[p]:uptr[p + 1]]
+    (offsets past the lower part), then the diagonal, val[-size:];
+    positions as :func:`_sky_row` and :func:`_sky_col`.
+    """
+    n = z.shape[0]
+    size = 4 * n + 1
+    mptr, mnb, mpr = _adjacency(n, pi, pj, near)
+    lptr_l, lnb, lpr = _adjacency(n, pi, pj, lubp)
+    fg = np.empty(2 * size, np.int64)
+    for p in range(size):
+        fg[p] = p
+        fg[size + p] = p
+    dummy = np.zeros(0)
+    _sky_fill(0, z, lz, cm, fixed, mptr, mnb, mpr, mob, lptr_l, lnb, lpr, sxx, szz, lub,
+              lub_self, sd, fg, dummy)
+    f = fg[:size].copy()
+    g = fg[size:].copy()
+    lptr = np.zeros(size + 1, np.int64)
+    uptr = np.zeros(size + 1, np.int64)
+    for p in range(size):
+        lptr[p + 1] = lptr[p] + p - f[p]
+    uptr[0] = lptr[size]
+    for p in range(size):
+        uptr[p + 1] = uptr[p] + p - g[p]
+    meta = np.empty(2 * size + 1, np.int64)
+    for p in range(size):
+        meta[p] = lptr[p] - f[p]
+        meta[size + p] = uptr[p] - g[p]
+    meta[2 * size] = uptr[size]
+    val = np.zeros(uptr[size] + size)
+    _sky_fill(1, z, lz, cm, fixed, mptr, mnb, mpr, mob, lptr_l, lnb, lpr, sxx, szz, lub,
+              lub_self, sd, meta, val)
+    return f, lptr, g, uptr, val
+
+
+@njit(cache=True, nogil=True)
+def _sky_lu(f, lptr, g, uptr, val):
+    """In-place LU without pivoting of a matrix in skyline storage (Crout order).
+
+    A = L U with L unit lower triangular (stored over A's lower envelope)
+    and U upper (over its upper envelope, diagonal in dval): no fill outside
+    the envelope (Jennings 1966; George & Liu, *Computer Solution of Large
+    Sparse Positive Definite Systems*, 1981, ch. 4). Row i of L and column i
+    of U are inner products of earlier rows and columns. Returns -1, or the
+    first position whose pivot is zero or not finite.
+    """
+    size = f.shape[0]
+    lval = val
+    uval = val
+    dval = val[uptr[size]:]
+    for i in range(size):
+        fi = f[i]
+        li = lptr[i]
+        for j in range(fi, i):
+            gj = g[j]
+            uj = uptr[j]
+            k0 = max(fi, gj)
+            s = lval[li + j - fi]
+            for k in range(k0, j):
+                s -= lval[li + k - fi] * uval[uj + k - gj]
+            lval[li + j - fi] = s / dval[j]
+        gi = g[i]
+        ui = uptr[i]
+        for j in range(gi, i):
+            fj = f[j]
+            lj = lptr[j]
+            k0 = max(fj, gi)
+            s = uval[ui + j - gi]
+            for k in range(k0, j):
+                s -= lval[lj + k - fj] * uval[ui + k - gi]
+            uval[ui + j - gi] = s
+        k0 = max(fi, gi)
+        s = dval[i]
+        for k in range(k0, i):
+            s -= lval[li + k - fi] * uval[ui + k - gi]
+        dval[i] = s
+        if not (abs(s) > 0.0 and abs(s) < np.inf):
+            return i
+    return -1
+
+
+@njit(cache=True, nogil=True)
+def _sky_solve(f, lptr, g, uptr, val, y):
+    """Solve L U x = y in place (factors of :func:`_sky_lu`)."""
+    size = f.shape[0]
+    lval = val
+    uval = val
+    dval = val[uptr[size]:]
+    for i in range(size):
+        fi = f[i]
+        li = lptr[i]
+        s = y[i]
+        for j in range(fi, i):
+            s -= lval[li + j - fi] * y[j]
+        y[i] = s
+    for c in range(size - 1, -1, -1):
+        xc = y[c] / dval[c]
+        y[c] = xc
+        gc = g[c]
+        uc = uptr[c]
+        for r in range(gc, c):
+            y[r] -= uval[uc + r - gc] * xc
+    return y
+
+
+@njit(cache=True, nogil=True)
+def _sky_precondition(r2, n, f, lptr, g, uptr, val, work, out):
+    """z = (I + L M_p)^-1 r (2n,): the skyline solve of the augmented system with
+    right side r on the force rows and 0 on the rest, read back on the forces."""
+    n4 = 4 * n
+    for p in range(n4 + 1):
+        work[p] = 0.0
+    for k in range(n):
+        work[_sky_row(4 * k, n4)] = r2[2 * k]
+        work[_sky_row(4 * k + 1, n4)] = r2[2 * k + 1]
+    _sky_solve(f, lptr, g, uptr, val, work)
+    for k in range(n):
+        out[2 * k] = work[_sky_col(4 * k, n4)]
+        out[2 * k + 1] = work[_sky_col(4 * k + 1, n4)]
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _gmres_sky(b, x, rtol, maxiter, restart, z, lz, cm, sxx, szz, pi, pj, mob, lq, lub,
+               lub_self, fixed, sd, f, lptr, g, uptr, val, pidx, binv, qi, qpair, plub):
+    """:func:`_gmres` compiled, on the operator of :func:`_apply_op`, right-preconditioned
+    by the skyline factors (:func:`_sky_precondition`) and, where ``pidx`` is not
+    empty, the exact solve on the cut's patch after them (:func:`_cut_patch`).
+
+    Returns (x, relative residual ||b - T x|| / ||b|| of the true residual,
+    preconditioner applications).
+    """
+    n = z.shape[0]
+    size = b.shape[0]
+    psi = np.empty(n)
+    v2 = np.empty((n, 2))
+    work = np.empty(4 * n + 1)
+    t = np.empty(size)
+    np_ = pidx.shape[0]
+    gx = np.empty(n)
+    vq = np.empty((n, 2))
+    tp = np.empty(np_)
+    nb = np.sqrt(np.dot(b, b))
+    if nb == 0.0:
+        return np.zeros(size), 0.0, 0
+    _apply_op(x, z, lz, cm, sxx, szz, pi, pj, mob, lq, lub, lub_self, fixed, sd, psi, v2, t)
+    r = b - t
+    res = np.sqrt(np.dot(r, r)) / nb
+    its = 0
+    m = max(1, min(restart, maxiter))
+    vv = np.empty((m + 1, size))  # rows are written before they are read
+    zz = np.empty((m, size))
+    h = np.zeros((m + 1, m))
+    gg = np.zeros(m + 1)
+    cs = np.zeros(m)
+    sn = np.zeros(m)
+    while res > rtol and its < maxiter:
+        mm = min(m, maxiter - its)
+        beta = np.sqrt(np.dot(r, r))
+        vv[0] = r / beta
+        gg[:] = 0.0
+        gg[0] = beta
+        k_used = 0
+        for k in range(mm):
+            _sky_precondition(vv[k], n, f, lptr, g, uptr, val, work, zz[k])
+            if np_ > 0:
+                _patch_correct(zz[k], vv[k], z, lz, cm, sxx, szz, pi, pj, mob, lub, lub_self,
+                               fixed, sd, pidx, binv, qi, qpair, plub, gx, psi, vq, tp)
+            its += 1
+            _apply_op(zz[k], z, lz, cm, sxx, szz, pi, pj, mob, lq, lub, lub_self, fixed, sd,
+                      psi, v2, t)
+            for i in range(k + 1):
+                hik = np.dot(t, vv[i])
+                h[i, k] = hik
+                t -= hik * vv[i]
+            hn = np.sqrt(np.dot(t, t))
+            h[k + 1, k] = hn
+            if hn > 0.0:
+                vv[k + 1] = t / hn
+            for i in range(k):
+                tmp = cs[i] * h[i, k] + sn[i] * h[i + 1, k]
+                h[i + 1, k] = -sn[i] * h[i, k] + cs[i] * h[i + 1, k]
+                h[i, k] = tmp
+            den = math.hypot(h[k, k], h[k + 1, k])
+            if den == 0.0:
+                cs[k] = 1.0
+                sn[k] = 0.0
+            else:
+                cs[k] = h[k, k] / den
+                sn[k] = h[k + 1, k] / den
+            h[k, k] = cs[k] * h[k, k] + sn[k] * h[k + 1, k]
+            h[k + 1, k] = 0.0
+            gg[k + 1] = -sn[k] * gg[k]
+            gg[k] = cs[k] * gg[k]
+            k_used = k + 1
+            if abs(gg[k + 1]) / nb <= 0.1 * rtol or hn == 0.0:
+                break
+        # back substitution on the triangle h[:k_used, :k_used]
+        y = np.zeros(k_used)
+        for i in range(k_used - 1, -1, -1):
+            s = gg[i]
+            for j in range(i + 1, k_used):
+                s -= h[i, j] * y[j]
+            y[i] = s / h[i, i] if h[i, i] != 0.0 else 0.0
+        for i in range(k_used):
+            x = x + y[i] * zz[i]
+        _apply_op(x, z, lz, cm, sxx, szz, pi, pj, mob, lq, lub, lub_self, fixed, sd, psi, v2, t)
+        r = b - t
+        res = np.sqrt(np.dot(r, r)) / nb
+        if not (res < np.inf):
+            break
+    return x, res, its
+
+
+@njit(cache=True, nogil=True)
+def _cut_patch(z, lz, cm, fixed, pi, pj, mob, lq, lub, lub_self, sxx, szz, sd, reach):
+    """The exact operator on the spheres next to the cut: (pidx, binv).
+
+    The skyline preconditioner drops the pairs that wrap across the start of
+    the z order; where such pairs exist, the spheres within ``reach`` (a)
+    of the cut on either side form a patch, and its block of the exact
+    operator T (:func:`_apply_op`; the mean mode between patch members in
+    closed form) is inverted densely. pidx (2p,) are the patch's entries
+    of a force vector, binv (2p, 2p) the inverse; a multiplicative Schwarz
+    step (Smith, Bjorstad & Gropp, *Domain Decomposition*, 1996, ch. 1)
+    applies it to the residual the skyline solve leaves.
+    """
+    n = z.shape[0]
+    inp = np.zeros(n, np.bool_)
+    inq = np.zeros(n, np.bool_)
+    for k in range(n):
+        if z[k] < z[0] + reach or z[k] > z[n - 1] - reach:
+            inp[k] = True
+            inq[k] = True
+    # Q: the patch and the lubrication partners of its mobile spheres
+    for e in range(lq.shape[0]):
+        p = lq[e]
+        i = pi[p]
+        j = pj[p]
+        if inp[i] and not fixed[i] and not fixed[j]:
+            inq[j] = True
+        if inp[j] and not fixed[j] and not fixed[i]:
+            inq[i] = True
+    qi = np.full(n, -1, np.int64)
+    q = 0
+    for k in range(n):
+        if inq[k]:
+            qi[k] = q
+            q += 1
+    qs = np.empty(q, np.int64)
+    for k in range(n):
+        if inq[k]:
+            qs[qi[k]] = k
+    # the mobility among Q: mean-mode polynomial, self terms, local pairs
+    m = np.zeros((2 * q, 2 * q))
+    for a in range(q):
+        for c in range(q):
+            d = abs(z[qs[a]] - z[qs[c]])
+            m[2 * a, 2 * c] = cm * (d * d / (2.0 * lz) - d / 2.0 + lz / 12.0 + 1.0 / (3.0 * lz))
+        m[2 * a, 2 * a] += sxx
+        m[2 * a + 1, 2 * a + 1] += szz
+    for p in range(pi.shape[0]):
+        a = qi[pi[p]]
+        c = qi[pj[p]]
+        if a < 0 or c < 0:
+            continue
+        m[2 * a, 2 * c] += mob[p, 0]
+        m[2 * a, 2 * c + 1] += mob[p, 1]
+        m[2 * a + 1, 2 * c] += mob[p, 1]
+        m[2 * a + 1, 2 * c + 1] += mob[p, 2]
+        m[2 * c, 2 * a] += mob[p, 0]
+        m[2 * c, 2 * a + 1] += mob[p, 1]
+        m[2 * c + 1, 2 * a] += mob[p, 1]
+        m[2 * c + 1, 2 * a + 1] += mob[p, 2]
+    # T on the patch: rows of the patch spheres, columns of the patch spheres
+    pl = np.empty(q, np.int64)
+    npt = 0
+    for a in range(q):
+        if inp[qs[a]]:
+            pl[npt] = a
+            npt += 1
+    lm = np.zeros((2 * q, 2 * q))
+    for a in range(q):
+        k = qs[a]
+        if not inp[k]:
+            continue
+        if fixed[k]:
+            lm[2 * a, 2 * a] = 1.0
+            lm[2 * a + 1, 2 * a + 1] = 1.0
+            continue
+        if sd:
+            lm[2 * a, 2 * a] += lub_self[0]
+            lm[2 * a, 2 * a + 1] += lub_self[1]
+            lm[2 * a + 1, 2 * a] += lub_self[1]
+            lm[2 * a + 1, 2 * a + 1] += lub_self[2]
+    for e in range(lq.shape[0]):
+        p = lq[e]
+        for side in range(2):
+            k = pi[p] if side == 0 else pj[p]
+            j = pj[p] if side == 0 else pi[p]
+            a = qi[k]
+            if a < 0 or not inp[k] or fixed[k]:
+                continue
+            lm[2 * a, 2 * a] += lub[p, 0]
+            lm[2 * a, 2 * a + 1] += lub[p, 1]
+            lm[2 * a + 1, 2 * a] += lub[p, 1]
+            lm[2 * a + 1, 2 * a + 1] += lub[p, 2]
+            if fixed[j]:
+                continue
+            c = qi[j]
+            lm[2 * a, 2 * c] += lub[p, 3]
+            lm[2 * a, 2 * c + 1] += lub[p, 4]
+            lm[2 * a + 1, 2 * c] += lub[p, 4]
+            lm[2 * a + 1, 2 * c + 1] += lub[p, 5]
+    full = lm @ m
+    bm = np.zeros((2 * npt, 2 * npt))
+    pidx = np.empty(2 * npt, np.int64)
+    for a in range(npt):
+        ka = qs[pl[a]]
+        pidx[2 * a] = 2 * ka
+        pidx[2 * a + 1] = 2 * ka + 1
+        for c in range(npt):
+            for u in range(2):
+                for w in range(2):
+                    bm[2 * a + u, 2 * c + w] = full[2 * pl[a] + u, 2 * pl[c] + w]
+        if not fixed[ka]:
+            bm[2 * a, 2 * a] += 1.0
+            bm[2 * a + 1, 2 * a + 1] += 1.0
+    # what the patch's residual reads: pairs touching Q, lubrication of patch rows
+    cnt = 0
+    for p in range(pi.shape[0]):
+        if inq[pi[p]] or inq[pj[p]]:
+            cnt += 1
+    qpair = np.empty(cnt, np.int64)
+    cnt = 0
+    for p in range(pi.shape[0]):
+        if inq[pi[p]] or inq[pj[p]]:
+            qpair[cnt] = p
+            cnt += 1
+    cnt = 0
+    for e in range(lq.shape[0]):
+        if inp[pi[lq[e]]] or inp[pj[lq[e]]]:
+            cnt += 1
+    plub = np.empty(cnt, np.int64)
+    cnt = 0
+    for e in range(lq.shape[0]):
+        if inp[pi[lq[e]]] or inp[pj[lq[e]]]:
+            plub[cnt] = lq[e]
+            cnt += 1
+    return pidx, np.linalg.inv(bm), qi, qpair, plub
+
+
+@njit(cache=True, nogil=True)
+def _patch_correct(zk, rk, z, lz, cm, sxx, szz, pi, pj, mob, lub, lub_self, fixed, sd, pidx,
+                   binv, qi, qpair, plub, gx, psi, vq, tp):
+    """zk += R^T B^-1 R (rk - T zk): the Schwarz step of :func:`_cut_patch`, in place.
+
+    Only the patch's rows of T zk are formed: the velocities of Q (its
+    spheres and their lubrication partners) from the pairs touching Q and
+    the mean mode (:func:`_mean_field`, O(N)).
+    """
+    n = z.shape[0]
+    s = 0.0
+    for k in range(n):
+        gx[k] = zk[2 * k]
+        s += gx[k]
+    _mean_field(z, lz, gx, psi)
+    for k in range(n):
+        a = qi[k]
+        if a >= 0:
+            vq[a, 0] = sxx * zk[2 * k] + cm * (psi[k] + s / (3.0 * lz))
+            vq[a, 1] = szz * zk[2 * k + 1]
+    for e in range(qpair.shape[0]):
+        p = qpair[e]
+        i = pi[p]
+        j = pj[p]
+        a = qi[i]
+        if a >= 0:
+            vq[a, 0] += mob[p, 0] * zk[2 * j] + mob[p, 1] * zk[2 * j + 1]
+            vq[a, 1] += mob[p, 1] * zk[2 * j] + mob[p, 2] * zk[2 * j + 1]
+        a = qi[j]
+        if a >= 0:
+            vq[a, 0] += mob[p, 0] * zk[2 * i] + mob[p, 1] * zk[2 * i + 1]
+            vq[a, 1] += mob[p, 1] * zk[2 * i] + mob[p, 2] * zk[2 * i + 1]
+    npt = pidx.shape[0] // 2
+    for c in range(npt):
+        k = pidx[2 * c] // 2
+        a = qi[k]
+        if fixed[k]:
+            tp[2 * c] = vq[a, 0]
+            tp[2 * c + 1] = vq[a, 1]
+        else:
+            tp[2 * c] = zk[2 * k]
+            tp[2 * c + 1] = zk[2 * k + 1]
+            if sd:
+                tp[2 * c] += lub_self[0] * vq[a, 0] + lub_self[1] * vq[a, 1]
+                tp[2 * c + 1] += lub_self[1] * vq[a, 0] + lub_self[2] * vq[a, 1]
+    if sd:
+        # row c of the patch for each sphere: its position among pidx
+        for e in range(plub.shape[0]):
+            p = plub[e]
+            for side in range(2):
+                k = pi[p] if side == 0 else pj[p]
+                j = pj[p] if side == 0 else pi[p]
+                if fixed[k]:
+                    continue
+                c = -1
+                for u in range(npt):
+                    if pidx[2 * u] == 2 * k:
+                        c = u
+                        break
+                if c < 0:
+                    continue
+                a = qi[k]
+                tp[2 * c] += lub[p, 0] * vq[a, 0] + lub[p, 1] * vq[a, 1]
+                tp[2 * c + 1] += lub[p, 1] * vq[a, 0] + lub[p, 2] * vq[a, 1]
+                if not fixed[j]:
+                    b = qi[j]
+                    tp[2 * c] += lub[p, 3] * vq[b, 0] + lub[p, 4] * vq[b, 1]
+                    tp[2 * c + 1] += lub[p, 4] * vq[b, 0] + lub[p, 5] * vq[b, 1]
+    for c in range(2 * npt):
+        tp[c] = rk[pidx[c]] - tp[c]
+    for c in range(2 * npt):
+        acc = 0.0
+        for u in range(2 * npt):
+            acc += binv[c, u] * tp[u]
+        zk[pidx[c]] += acc
+    return zk

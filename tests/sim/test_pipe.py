@@ -198,3 +198,159 @@ def test_simulation_steps_on_the_pipe_path_and_auto_keeps_the_paper_cell_dense()
     assert np.max(np.abs(vt - s_dense.terminal_velocities())) < 1e-6
     s.step(3)
     assert s.step_count == 3 and np.all(np.isfinite(s.positions))
+
+
+def test_mean_field_equals_the_closed_form_sum_over_every_pair():
+    # psi_k = sum_j g_j G(z_k - z_j), G(u) = u^2 / (2 Lz) - |u| / 2 + Lz / 12
+    # (module doc, item 1), summed directly; coincident z (side-by-side
+    # spheres, h = 0) included
+    from sim.pipe import _mean_field
+    rng = np.random.default_rng(4)
+    lz = 800.0
+    z = np.sort(rng.uniform(0.0, lz, 200))
+    z[50] = z[49]
+    z = np.concatenate([z[37:], z[:37] + lz])  # a z order that starts mid-pipe, as the solver's
+    g = rng.normal(size=z.size)
+    u = z[:, None] - z[None, :]
+    direct = (u * u / (2 * lz) - np.abs(u) / 2 + lz / 12) @ g
+    psi = _mean_field(z, lz, g, np.empty(z.size))
+    assert np.max(np.abs(psi - direct)) < 1e-11 * np.max(np.abs(direct))
+
+
+def _preconditioner_system(xz, n_mobile, box, z_precond):
+    """The skyline and the sparse (CSR) assembly of one preconditioner, both dense."""
+    import scipy.sparse as sp
+
+    from sim import pipe
+    ps = PipeSolver(box, "sd", n_mobile)
+    order, x, z, pi, pj, mob = ps.pairs(xz)
+    lub = np.zeros((len(pi), 6))
+    pipe._pair_lubrication(x, z, pi, pj, *box, ps.r_lub, ps.gap_min, lub)
+    fixed = order >= n_mobile
+    near, lubp, _ = pipe._precondition_pairs(z, pi, pj, lub, z_precond, True)
+    cm = 6 * np.pi / (box[0] * box[1])
+    t = ps.table
+    f, lptr, g, uptr, val = pipe._sky_assemble(z, box[2], cm, fixed, pi, pj, mob, near, lub,
+                                               lubp, t.self_xx, t.self_zz, ps.lub_self, True)
+    size = len(f)
+    sky = np.diag(val[uptr[-1]:].copy())
+    for p in range(size):
+        sky[p, f[p]:p] = val[lptr[p]:lptr[p + 1]]
+        sky[g[p]:p, p] = val[uptr[p]:uptr[p + 1]]
+    ip, ix, dv = pipe._assemble_reduced(z, box[2], cm, fixed, pi, pj, mob, near, t.self_xx,
+                                        t.self_zz, np.where(lubp[:, None], lub, 0.0),
+                                        ps.lub_self, True)
+    a = sp.csr_matrix((dv, ix, ip), shape=(size, size)).toarray()
+    n4 = size - 1
+    rows = [pipe._sky_row(i, n4) for i in range(size)]
+    cols = [pipe._sky_col(i, n4) for i in range(size)]
+    ref = np.zeros_like(a)
+    ref[np.ix_(rows, cols)] = a
+    return sky, ref, (f, lptr, g, uptr, val)
+
+
+@pytest.mark.parametrize("kind", ["random", "clustered", "wall"])
+def test_skyline_preconditioner_is_the_sparse_augmented_system_and_its_lu_solves_it(kind):
+    n = 60
+    box = _box(n)
+    if kind == "random":
+        xz, nm = random_placement(n, box, 2), n
+    elif kind == "clustered":
+        xz, nm = _clustered(n, 2), n
+    else:
+        w = wall_positions(box)
+        xz, nm = np.vstack([random_placement(n, box, 2, wall=w), w]), n
+    from sim import pipe
+    sky, ref, fac = _preconditioner_system(xz, nm, box, 8.0)
+    # the same entries (sums of the same products, in another order)
+    assert np.max(np.abs(sky - ref)) < 1e-12 * np.max(np.abs(ref))
+    assert np.count_nonzero(ref) > 10 * len(ref)
+    # LU without pivoting inside the envelope is backward stable here:
+    # measured ||A x - b|| / (||A|| ||x||) = 1e-15 (random, wall) and 2e-17
+    # (clustered, cond 2.4e7), as LAPACK's partially pivoted solve
+    assert pipe._sky_lu(*fac) == -1
+    rhs = np.random.default_rng(0).normal(size=len(ref))
+    x = pipe._sky_solve(*fac, rhs.copy())
+    assert np.linalg.norm(ref @ x - rhs) < 1e-14 * np.linalg.norm(ref, 2) * np.linalg.norm(x)
+
+
+@pytest.mark.parametrize("kind", ["random", "wall"])
+def test_force_balance_operator_equals_the_dense_product(kind):
+    # T G: mobile rows G + L v (v = M G, fixed partners' v left out), fixed
+    # rows v; against the pipe path's own dense M and the dense lubrication
+    # of sim.resistance (which the pipe path's pair lubrication equals)
+    from sim import pipe
+    from sim.resistance import add_lubrication
+    n = 60
+    box = _box(n)
+    if kind == "random":
+        xz, nm = random_placement(n, box, 8), n
+    else:
+        w = wall_positions(box)
+        xz, nm = np.vstack([random_placement(n, box, 8, wall=w), w]), n
+    n_all = len(xz)
+    ps = PipeSolver(box, "sd", nm)
+    m = ps.mobility_matrix(xz)
+    lub_dense = np.zeros((2 * n_all, 2 * n_all))
+    add_lubrication(lub_dense, xz, box[1], box[0], box[2], ps.r_lub, ps.gap_min)
+    mob_rows = np.arange(2 * nm)
+    t_dense = m.copy()
+    t_dense[mob_rows] = np.eye(2 * n_all)[mob_rows] + lub_dense[np.ix_(mob_rows, mob_rows)] \
+        @ m[mob_rows]
+    g_in = np.random.default_rng(1).normal(size=2 * n_all)
+    order, x, z, pi, pj, mob = ps.pairs(xz)
+    lub = np.zeros((len(pi), 6))
+    pipe._pair_lubrication(x, z, pi, pj, *box, ps.r_lub, ps.gap_min, lub)
+    lq = pipe._precondition_pairs(z, pi, pj, lub, 0.0, True)[2]
+    g_sorted = g_in.reshape(-1, 2)[order].ravel()
+    t = ps.table
+    out = pipe._apply_op(g_sorted, z, box[2], 6 * np.pi / 12, t.self_xx, t.self_zz, pi, pj,
+                         mob, lq, lub, ps.lub_self, order >= nm, True, np.empty(n_all),
+                         np.empty((n_all, 2)), np.empty(2 * n_all))
+    got = np.empty((n_all, 2))
+    got[order] = out.reshape(-1, 2)
+    want = t_dense @ g_in
+    assert np.max(np.abs(got.ravel() - want)) < 1e-10 * np.max(np.abs(want))
+
+
+def test_the_sparse_lu_fallback_takes_over_when_the_skyline_gmres_falls_short():
+    # no far-field pair in the preconditioner: GMRES needs more than the 7
+    # applications it gets of 12 (FALLBACK_RESERVE = 5 are kept back), the
+    # exact sparse LU then converges in 1-2 (measured: 8 in all)
+    n = 120
+    box = _box(n)
+    xz = _clustered(n, n)
+    ps = PipeSolver(box, "sd", n, z_precond=0.0, maxiter=12)
+    v = ps.terminal_velocities(xz)
+    assert ps.last["lu"] == "fast" and ps.last["residual"] <= 1e-10
+    v_dense = terminal_velocities(_pos3(xz), box, "sd", method="direct")
+    assert np.max(np.abs(v - v_dense[:, [0, 2]])) < 1e-6
+
+
+def test_one_sphere_takes_the_fallback_and_two_the_skyline():
+    # the skyline order needs two spheres; one is served by the sparse LU
+    box = (6.0, 2.0, 80.0)
+    for n, served in ((1, "fast"), (2, "skyline")):
+        xz = random_placement(n, box, 5)
+        ps = PipeSolver(box, "sd", n)
+        v = ps.terminal_velocities(xz)
+        assert ps.last["lu"] == served
+        v_dense = terminal_velocities(_pos3(xz), box, "sd", method="direct")
+        assert np.max(np.abs(v - v_dense[:, [0, 2]])) < 1e-6
+
+
+def test_the_schwarz_patch_at_the_cut_saves_iterations_with_the_wall():
+    # the wall column crosses every cut, so its pairs wrap; the patch's
+    # exact solve brings GMRES from 9 to 5 applications (measured) and
+    # changes nothing beyond the tolerance
+    n = 120
+    box = _box(n)
+    w = wall_positions(box)
+    xz = np.vstack([random_placement(n, box, n, wall=w), w])
+    with_patch = PipeSolver(box, "sd", n)
+    without = PipeSolver(box, "sd", n, patch_reach=0.0)
+    v1 = with_patch.terminal_velocities(xz)
+    v0 = without.terminal_velocities(xz)
+    assert with_patch.last["n_patch"] > 0 and without.last["n_patch"] == 0
+    assert with_patch.last["iterations"] < without.last["iterations"]
+    assert np.max(np.abs(v1 - v0)) < 1e-8
