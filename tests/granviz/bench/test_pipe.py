@@ -37,7 +37,11 @@ def test_chart_is_written(tmp_path):
 
 
 def test_pipe_step_reports_parts_iterations_and_residual():
-    r = bench_pipe.pipe_step(120, 320.0, "sd", repeats=1, steps=1)
+    r = bench_pipe.pipe_step(120, 320.0, "sd", repeats=1, steps=2)
     assert r["iterations"] >= 1 and r["residual"] <= 1e-10
-    assert r["total_us"] >= r["solve_us"] > 0.0
+    assert r["total_us"] >= r["solve_us"] > 0.0 and r["cpu_us"] > 0.0
+    # the solve's parts are timed inside it
+    sub = sum(r[k + "_us"] for k in ("assemble", "factor", "iterate", "fallback"))
+    assert 0.5 * r["solve_us"] < sub <= r["solve_us"]
+    assert r["served"] == {"skyline": 2}
     assert 20.0 < r["z_cut"] < 30.0
