@@ -21,7 +21,9 @@ Two paths compute the same model: ``method="dense"`` forms the (2N, 2N)
 mobility (tabulated, or by the direct Ewald sum) and solves by Cholesky,
 O(N^2) memory and O(N^3) work; ``method="pipe"`` (:mod:`sim.pipe`) uses
 the structure of a narrow cross-section (a closed-form 1D mean mode plus a
-far field local in z) at O(N) cost for the far-field product. ``"auto"``
+far field local in z) at O(N) cost: the far-field product, and for sd
+GMRES on the exact force balance preconditioned by a banded (skyline) LU of
+its near field. ``"auto"``
 takes the pipe path where it was measured faster (:data:`PIPE_AUTO_MIN_N`).
 """
 

@@ -137,7 +137,7 @@ from .mobility import pair_block
 from .resistance import self_image_block
 
 __all__ = ["mean_mode", "PipeTable", "pipe_table", "PipeSolver", "check_pipe_geometry",
-           "MAX_CROSS_SECTION", "PIPE_SPACING"]
+           "MAX_CROSS_SECTION", "PIPE_SPACING", "Z_PRECOND", "PATCH_REACH"]
 
 #: widest cross-section side max(Lx, Ly) (units of a) the pipe path accepts:
 #: the cut-off grows like max(Lx, Ly) and with it the neighbours per sphere
@@ -614,7 +614,7 @@ class PipeSolver:
         zs = z[order]
         if len(zs) > 1:
             # start the z order after the widest gap (the preconditioner's
-            # cut, see terminal_velocities); z stays increasing, over < Lz
+            # cut, module doc); z stays increasing, over less than Lz
             gaps = np.diff(zs, append=zs[0] + lz)
             c = (int(np.argmax(gaps)) + 1) % len(zs)
             order = np.roll(order, -c)

@@ -197,8 +197,8 @@ def plot(res, path):
         ax.plot(xs, y0 * xs / n[i0], "-", color="0.7", lw=3, alpha=0.6, zorder=0,
                 label="slope 1 (through pipe sd at N = 300)")
     ax.axhline(30e3, color="tab:red", lw=0.8, ls="--")
-    ax.text(n.min() if len(n) else 30, 33e3, "target: sd 30 ms at N = 3840", fontsize=8,
-            color="tab:red")
+    ax.text(n.max() if len(n) else 3840, 33e3, "target: sd 30 ms at N = 3840", fontsize=8,
+            color="tab:red", ha="right")
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("N (Lz = N / 0.375 in 6 x 2 x Lz)")
