@@ -1,10 +1,11 @@
 """HDF5 run files in the H5MD 1.1 layout: :class:`RunWriter` and :class:`RunFile`.
 
 A run file holds one simulation as it goes: particle positions and velocities
-every few samples, the slab density series and the kymograph every sample
-(0.3 a/U0 by default), the mean settling speed and the collision count, every
-:class:`sim.SimParams` field, the granviz version, and the state needed to
-continue the run bitwise identically (``/granviz/checkpoint``).
+every few samples, the slab density series every sample (0.3 a/U0 by
+default), the kymograph every sample or every few samples, the mean settling
+speed and the collision count, every :class:`sim.SimParams` field, the granviz
+version, and the state needed to continue the run bitwise identically
+(``/granviz/checkpoint``).
 
 Layout (H5MD 1.1, https://nongnu.org/h5md/h5md.html; ``{step,time,value}``
 is an H5MD time-dependent element, ``(T, ...)`` its ``value`` shape)::
@@ -21,16 +22,29 @@ is an H5MD time-dependent element, ``(T, ...)`` its ``value`` shape)::
         box                    dimension = 3, boundary, edges (3,)
         position               (M, 3)            time-independent
     /observables               every sample, all sharing one step/time pair
-        slab_density           {step,time,value}  (T, n_slabs)
-        kymograph              {step,time,value}  (T, n_bins)
+        slab_density           {step,time,value}  (T, n_slabs)  float64, or
+                               uint8/16/32 counts (compact_slabs)
+        kymograph              {step,time,value}  (T_k, n_bins)
         v_bar                  {step,time,value}  (T,)  mean downward speed, U0
         n_collisions           {step,time,value}  (T,)  cumulative count
     /parameters                attrs: every SimParams field, granviz_version,
                                schema, schema_version, units
-        sampling               attrs: dt_sample, sample_every, position_every, ...
+        sampling               attrs: dt_sample, sample_every, position_every,
+                               kymograph_every, slab_dtype, projected_bytes, ...
     /granviz                   attrs: n_samples, n_frames, t_end, complete
         commit                 (8,) float64: the last completed flush (below)
         checkpoint/0, /1       Simulation.get_state(), two alternating slots
+
+The kymograph keeps the row of every ``kymograph_every``-th stored sample
+(stored samples 0, k, 2k, ...; ``T_k = ceil(T / k)``). With k = 1 (the
+default, the paper's runs) it shares the step/time pair of the other
+observables; with k > 1 it has its own (H5MD allows either). Counts of the
+slab series stored as unsigned integers are exact (the count in a slab is
+at most N, and the dtype holds N); readers get float64 either way.
+``projected_bytes`` is the file size the layout projects for ``t_end``
+(:func:`granviz.runs.storage.projected_file_bytes`), ``budget_bytes`` the
+budget the intervals were chosen for, if any
+(:func:`granviz.runs.storage.plan_storage`).
 
 Units are the model's reduced units (length a, time a/U0, velocity U0), so
 datasets carry no H5MD ``unit`` attribute (the attribute is optional in the
@@ -63,12 +77,15 @@ import os
 import numpy as np
 
 from granviz import __version__
+from granviz.runs.storage import (
+    CHUNK_BYTES,
+    chunk_rows,
+    projected_file_bytes,
+    slab_dtype_for,
+)
 
 SCHEMA = "granviz.run"
 SCHEMA_VERSION = 1
-
-#: Target size of one HDF5 chunk, in bytes (chunk rows = this // row bytes).
-CHUNK_BYTES = 64 * 1024
 
 #: Fields of ``/granviz/commit``.
 _COMMIT = ("sequence", "slot", "n_samples", "n_frames", "ck_n_samples", "ck_n_frames",
@@ -88,16 +105,11 @@ class RunFileError(Exception):
 # --------------------------------------------------------------------------
 # small helpers
 
-def _chunk_rows(row_shape, dtype, chunk_bytes=CHUNK_BYTES):
-    row_bytes = int(np.prod(row_shape, dtype=np.int64)) * np.dtype(dtype).itemsize
-    return max(1, chunk_bytes // max(1, row_bytes))
-
-
 def _resizable(group, name, row_shape, dtype, chunk_bytes=CHUNK_BYTES):
     row_shape = tuple(int(s) for s in row_shape)
     return group.create_dataset(
         name, shape=(0,) + row_shape, maxshape=(None,) + row_shape, dtype=dtype,
-        chunks=(_chunk_rows(row_shape, dtype, chunk_bytes),) + row_shape)
+        chunks=(chunk_rows(row_shape, dtype, chunk_bytes),) + row_shape)
 
 
 def _append(ds, rows):
@@ -247,13 +259,18 @@ class RunWriter:
         self._ncoll = obs["n_collisions/value"]
         self._sample_step = obs["slab_density/step"]
         self._sample_time = obs["slab_density/time"]
+        self.kymograph_every = int(h5["parameters/sampling"].attrs.get("kymograph_every", 1))
+        # own step/time only when the kymograph skips samples
+        self._kymo_step = obs["kymograph/step"] if self.kymograph_every > 1 else None
+        self._kymo_time = obs["kymograph/time"] if self.kymograph_every > 1 else None
         self._commit = _read_commit(h5)
         self.n_samples = self._commit["n_samples"]
         self.n_frames = self._commit["n_frames"]
         self._clear_buffers()
 
     def _clear_buffers(self):
-        self._bs = {"step": [], "time": [], "slab": [], "kymo": [], "vbar": [], "ncoll": []}
+        self._bs = {"step": [], "time": [], "slab": [], "kymo": [], "kstep": [], "ktime": [],
+                    "vbar": [], "ncoll": []}
         self._bf = {"step": [], "time": [], "pos": [], "vel": []}
 
     # ---- construction
@@ -262,7 +279,7 @@ class RunWriter:
     def create(cls, path, params, *, grid=None, sample_every=None, dt_sample=None,
                position_every=None, n_slabs=None, n_bins=None, slab_rule=None,
                kymograph_rule=None, wall_positions=None, t_end=None, force=False,
-               author=None, chunk_bytes=CHUNK_BYTES):
+               author=None, chunk_bytes=CHUNK_BYTES, kymograph_every=None):
         """Create a new run file with empty, resizable datasets.
 
         Parameters
@@ -282,6 +299,8 @@ class RunWriter:
             Time between samples, a/U0 (= sample_every * params.dt).
         position_every : int
             Samples between stored particle frames (>= 1).
+        kymograph_every : int
+            Stored samples between kymograph rows (>= 1).
         n_slabs, n_bins : int
             Columns of the slab density series and of the kymograph.
         slab_rule, kymograph_rule : str
@@ -300,10 +319,12 @@ class RunWriter:
         from granviz.runs.sampling import SamplingGrid
 
         grid = SamplingGrid() if grid is None else grid
-        if sample_every is None or position_every is None:
+        if sample_every is None or position_every is None or kymograph_every is None:
             plan = grid.plan(params.dt)
             sample_every = plan.sample_every if sample_every is None else sample_every
             position_every = plan.position_every if position_every is None else position_every
+            kymograph_every = plan.kymograph_every if kymograph_every is None \
+                else kymograph_every
         dt_sample = grid.dt_sample if dt_sample is None else dt_sample
         n_slabs = grid.n_slabs if n_slabs is None else n_slabs
         n_bins = grid.n_bins if n_bins is None else n_bins
@@ -317,7 +338,13 @@ class RunWriter:
             raise ValueError(f"sample_every must be >= 1, got {sample_every!r}")
         if int(position_every) < 1:
             raise ValueError(f"position_every must be >= 1, got {position_every!r}")
+        if int(kymograph_every) < 1:
+            raise ValueError(f"kymograph_every must be >= 1, got {kymograph_every!r}")
+        kymograph_every = int(kymograph_every)
         n = int(params.n)
+        slab_dtype = slab_dtype_for(n, grid.compact_slabs)
+        if slab_dtype.kind == "u" and slab_rule != "count":
+            raise ValueError(f"integer slab storage needs slab_rule 'count', got {slab_rule!r}")
         try:
             f = h5py.File(path, "w")
         except OSError as exc:
@@ -366,20 +393,25 @@ class RunWriter:
             s = obs.create_group("slab_density")
             sstep = _resizable(s, "step", (), np.int64, chunk_bytes)
             stime = _resizable(s, "time", (), np.float64, chunk_bytes)
-            _resizable(s, "value", (int(n_slabs),), np.float64, chunk_bytes)
+            _resizable(s, "value", (int(n_slabs),), slab_dtype, chunk_bytes)
             s.attrs.update({"rule": slab_rule, "n_slabs": int(n_slabs),
                             "slab_height": float(box[2]) / int(n_slabs)})
             k = obs.create_group("kymograph")
+            if kymograph_every > 1:
+                _resizable(k, "step", (), np.int64, chunk_bytes)
+                _resizable(k, "time", (), np.float64, chunk_bytes)
             _resizable(k, "value", (int(n_bins),), np.float64, chunk_bytes)
             k.attrs.update({"rule": kymograph_rule, "n_bins": int(n_bins),
                             "bin_height": float(box[2]) / int(n_bins)})
+            if kymograph_every > 1:
+                k.attrs["every"] = np.int64(kymograph_every)
             vb = obs.create_group("v_bar")
             _resizable(vb, "value", (), np.float64, chunk_bytes)
             vb.attrs["description"] = "mean downward particle speed -<v_z>, U0"
             nc = obs.create_group("n_collisions")
             _resizable(nc, "value", (), np.int64, chunk_bytes)
             nc.attrs["description"] = "collisions since t = 0 (cumulative)"
-            for g in (k, vb, nc):
+            for g in (k, vb, nc) if kymograph_every == 1 else (vb, nc):
                 g["step"], g["time"] = sstep, stime
 
             p = f.create_group("parameters")
@@ -394,7 +426,18 @@ class RunWriter:
                 "dt_sample": float(dt_sample), "sample_every": int(sample_every),
                 "position_every": int(position_every), "n_slabs": int(n_slabs),
                 "n_bins": int(n_bins), "slab_rule": slab_rule,
-                "kymograph_rule": kymograph_rule})
+                "kymograph_rule": kymograph_rule, "kymograph_every": kymograph_every,
+                "slab_dtype": slab_dtype.name})
+            if grid.budget_bytes is not None:
+                sm.attrs["budget_bytes"] = float(grid.budget_bytes)
+            if t_end is not None and math.isfinite(t_end):
+                from granviz.runs.sampling import n_samples_for
+                sm.attrs["projected_bytes"] = np.int64(projected_file_bytes(
+                    n=n, n_slabs=int(n_slabs), n_bins=int(n_bins),
+                    n_samples=n_samples_for(t_end, float(dt_sample)) + 1,
+                    kymograph_every=kymograph_every, position_every=int(position_every),
+                    slab_dtype=slab_dtype, n_wall=wall.shape[0],
+                    chunk_bytes=chunk_bytes)["total"])
 
             g = f.create_group("granviz")
             g.attrs.update({"n_samples": 0, "n_frames": 0, "complete": False,
@@ -439,6 +482,11 @@ class RunWriter:
         for name in ("slab_density/step", "slab_density/time", "slab_density/value",
                      "kymograph/value", "v_bar/value", "n_collisions/value"):
             f["observables/" + name].resize(ns, axis=0)
+        k = int(f["parameters/sampling"].attrs.get("kymograph_every", 1))
+        if k > 1:  # rows of stored samples 0, k, 2k, ... below ns
+            nk = -(-ns // k)
+            for name in ("kymograph/step", "kymograph/time", "kymograph/value"):
+                f["observables/" + name].resize(nk, axis=0)
         f["granviz"].attrs.update({"n_samples": ns, "n_frames": nf, "complete": False})
         f.flush()
         w = cls(f)
@@ -458,25 +506,44 @@ class RunWriter:
         time : float
             Sample time, a/U0.
         slab_density : (n_slabs,) array
-        kymograph : (n_bins,) array
+        kymograph : (n_bins,) array or None
+            Needed for the stored samples 0, k, 2k, ... (k =
+            ``kymograph_every``); ignored (may be None) for the others.
         v_bar : float
             Mean downward speed -<v_z>, U0.
         n_collisions : int
             Collisions since t = 0.
         """
         b = self._bs
+        slab = np.asarray(slab_density, dtype=float).reshape(self._slab.shape[1:])
+        if self._slab.dtype.kind == "u":
+            top = np.iinfo(self._slab.dtype).max
+            if not (np.all(slab >= 0) and np.all(slab <= top)
+                    and np.array_equal(np.floor(slab), slab)):
+                raise ValueError(f"sample {self.n_samples}: slab densities are not whole "
+                                 f"counts in the range of {self._slab.dtype} (compact "
+                                 "storage needs the count rule)")
+            slab = slab.astype(self._slab.dtype)
+        on_grid = self.n_samples % self.kymograph_every == 0
+        if on_grid and kymograph is None:
+            raise ValueError(f"sample {self.n_samples} needs a kymograph row "
+                             f"(one every {self.kymograph_every} samples)")
+        if on_grid:
+            b["kymo"].append(np.asarray(kymograph, dtype=float).reshape(self._kymo.shape[1:]))
+            b["kstep"].append(int(step))
+            b["ktime"].append(float(time))
         b["step"].append(int(step))
         b["time"].append(float(time))
-        b["slab"].append(np.asarray(slab_density, dtype=float).reshape(self._slab.shape[1:]))
-        b["kymo"].append(np.asarray(kymograph, dtype=float).reshape(self._kymo.shape[1:]))
+        b["slab"].append(slab)
         b["vbar"].append(float(v_bar))
         b["ncoll"].append(int(n_collisions))
         self.n_samples += 1
 
     def add_rows(self, rows):
         """Buffer the samples and frames of a :class:`granviz.runs.sampling.SampleRows`."""
+        kymo = dict(zip(rows.kymo_rows.tolist(), rows.kymo))
         for j in range(len(rows)):
-            self.add_sample(rows.step[j], rows.time[j], rows.slab[j], rows.kymo[j],
+            self.add_sample(rows.step[j], rows.time[j], rows.slab[j], kymo.get(j),
                             rows.v_bar[j], rows.n_collisions[j])
         for f, j in enumerate(rows.frame_rows):
             self.add_frame(rows.step[j], rows.time[j], rows.positions[f], rows.velocities[f])
@@ -518,7 +585,11 @@ class RunWriter:
             _append(self._sample_step, b["step"])
             _append(self._sample_time, b["time"])
             _append(self._slab, np.stack(b["slab"]))
-            _append(self._kymo, np.stack(b["kymo"]))
+            if b["kymo"]:
+                _append(self._kymo, np.stack(b["kymo"]))
+                if self._kymo_step is not None:
+                    _append(self._kymo_step, b["kstep"])
+                    _append(self._kymo_time, b["ktime"])
             _append(self._vbar, b["vbar"])
             _append(self._ncoll, b["ncoll"])
         if fb["step"]:
@@ -729,6 +800,33 @@ class RunFile:
         return ns, nf
 
     @property
+    def kymograph_every(self):
+        """Stored samples between kymograph rows (1: a row at every sample)."""
+        return int(self._f["parameters/sampling"].attrs.get("kymograph_every", 1))
+
+    @property
+    def kymograph_dt(self):
+        """Time between kymograph rows, a/U0 (``kymograph_every * dt_sample``)."""
+        return self.kymograph_every * self.dt_sample
+
+    @property
+    def n_kymograph_rows(self):
+        """Number of stored kymograph rows: those of samples 0, k, 2k, ... stored."""
+        k = self.kymograph_every
+        return min(-(-self.n_samples // k), self._f["observables/kymograph/value"].shape[0])
+
+    def kymograph_slice(self, start, stop):
+        """The slice of kymograph rows whose samples lie in ``start .. stop - 1``.
+
+        ``start`` and ``stop`` are stored-sample indices (negative counts from
+        the end, as in Python); the rows are those of samples ``j * k`` in the
+        range (k = :attr:`kymograph_every`).
+        """
+        start, stop, _ = slice(start, stop).indices(self.n_samples)
+        k = self.kymograph_every
+        return slice(-(-start // k), max(-(-start // k), -(-stop // k)))
+
+    @property
     def n_samples(self):
         """Number of stored samples of the observables."""
         return self._counts()[0]
@@ -755,13 +853,40 @@ class RunFile:
 
     @property
     def slab_density(self):
-        """(n_samples, n_slabs) slab density series (rule in ``sampling``)."""
-        return self._obs("slab_density/value")
+        """(n_samples, n_slabs) float64 slab density series (rule in ``sampling``;
+        integer counts when stored compact, exactly)."""
+        return self.read_slab_density()
+
+    def read_slab_density(self, start=None, stop=None, raw=False):
+        """Rows ``start:stop`` of the slab series (bounded by the committed rows).
+
+        float64, or with ``raw`` the stored dtype (integer counts of a compact
+        file: a quarter or an eighth of the memory).
+        """
+        rows = slice(start, stop).indices(self.n_samples)
+        try:
+            x = self._f["observables/slab_density/value"][rows[0]:max(rows[0], rows[1])]
+        except (OSError, KeyError, ValueError, RuntimeError) as exc:
+            raise RunFileError(f"{self.path}: cannot read /observables/slab_density/value "
+                               f"({exc})") from None
+        return x if raw or x.dtype == np.float64 else x.astype(np.float64)
 
     @property
     def kymograph(self):
-        """(n_samples, n_bins) density along z against time (rule in ``sampling``)."""
-        return self._obs("kymograph/value")
+        """(n_kymograph_rows, n_bins) density along z against time (rule in
+        ``sampling``): rows of the samples 0, k, 2k, ... (k = :attr:`kymograph_every`;
+        with k = 1 one row per sample)."""
+        return self._read_array("observables/kymograph/value", self.n_kymograph_rows)
+
+    @property
+    def kymograph_times(self):
+        """(n_kymograph_rows,) time of each kymograph row, a/U0."""
+        return self._read_array("observables/kymograph/time", self.n_kymograph_rows)
+
+    @property
+    def kymograph_steps(self):
+        """(n_kymograph_rows,) simulation step of each kymograph row."""
+        return self._read_array("observables/kymograph/step", self.n_kymograph_rows)
 
     @property
     def v_bar(self):

@@ -5,7 +5,8 @@
 
     sim.step(sample_every)            # sample_every = round(dt_sample / dt)
     i += 1; t_i = i * dt_sample       # exact multiples of dt_sample
-    sample: slab density (n_slabs), kymograph row (n_bins), V-bar, collisions
+    sample: slab density (n_slabs), V-bar, collisions
+    every kymograph_every samples (default every sample): kymograph row (n_bins)
     every position_every samples: positions and velocities
     every flush_every samples (or flush_seconds of wall time, or on SIGINT /
     SIGTERM): write the buffered rows and sim.get_state(), flush HDF5

@@ -15,8 +15,14 @@ The grid (:class:`SamplingGrid`, frozen) holds
   kymograph (``n_bins``, 1 a each), with their density rules ("count":
   centres per slab; "volume": sphere volume per slab, see
   :func:`granviz.analysis.density.slab_density`);
-- how often particle frames are kept (``position_every``, a/U0) and how
-  often the run file is flushed with a checkpoint (``flush_every``, a/U0);
+- how often particle frames are kept (``position_every``, a/U0), how
+  often a kymograph row is kept (``kymograph_every``, a/U0; default every
+  sample) and how often the run file is flushed with a checkpoint
+  (``flush_every``, a/U0);
+- how the slab series is stored (``compact_slabs``: count-rule slabs as
+  the smallest unsigned integer type that holds N, exact) and the file
+  budget the intervals were chosen for (``budget_bytes``, informational;
+  :func:`granviz.runs.storage.plan_storage` chooses them);
 - how long one compiled stepping call should last (``chunk_seconds``) and
   the most samples in one (``max_chunk``).
 
@@ -27,9 +33,10 @@ and samples for a time step dt (:class:`SamplingPlan`); dt must divide
 
 :func:`sample_rows` turns what :meth:`sim.Simulation.step_sampled` returns
 (positions and velocities after each sample) into the rows that are
-stored: slab density, kymograph row, V-bar (mean downward speed) and the
-collision count of each sample, and the particle frames that fall on the
-``position_every`` grid (:class:`SampleRows`).
+stored: slab density, V-bar (mean downward speed) and the collision count
+of each sample, the kymograph rows of the samples on the
+``kymograph_every`` grid and the particle frames on the ``position_every``
+grid (:class:`SampleRows`).
 """
 
 from __future__ import annotations
@@ -40,7 +47,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 __all__ = ["DT_SAMPLE", "SamplingGrid", "SamplingPlan", "SampleRows", "sampling_plan",
-           "sample_rows", "frame_rows_of", "n_samples_for"]
+           "sample_rows", "frame_rows_of", "kymo_rows_of", "n_samples_for"]
 
 #: Sampling interval of the observables, a/U0 (the paper's; see the module docstring).
 DT_SAMPLE = 0.3
@@ -62,6 +69,8 @@ class SamplingPlan:
         Samples per particle frame.
     flush_every : int
         Samples per flush.
+    kymograph_every : int
+        Samples per kymograph row (1: every sample).
     """
 
     dt: float
@@ -69,6 +78,7 @@ class SamplingPlan:
     sample_every: int
     position_every: int
     flush_every: int
+    kymograph_every: int = 1
 
 
 def _ratio(name, value, unit, unit_name):
@@ -81,7 +91,8 @@ def _ratio(name, value, unit, unit_name):
     return k
 
 
-def sampling_plan(dt, dt_sample=DT_SAMPLE, position_every=1.5, flush_every=30.0):
+def sampling_plan(dt, dt_sample=DT_SAMPLE, position_every=1.5, flush_every=30.0,
+                  kymograph_every=None):
     """Turn time intervals into whole numbers of steps and samples.
 
     Parameters
@@ -95,6 +106,9 @@ def sampling_plan(dt, dt_sample=DT_SAMPLE, position_every=1.5, flush_every=30.0)
     flush_every : float
         Interval between flushes (and checkpoints), a/U0; a multiple of
         dt_sample.
+    kymograph_every : float, optional
+        Interval between kymograph rows, a/U0; a multiple of dt_sample
+        (default dt_sample: every sample).
 
     Returns
     -------
@@ -122,8 +136,10 @@ def sampling_plan(dt, dt_sample=DT_SAMPLE, position_every=1.5, flush_every=30.0)
             + " or ".join(f"{x:.6g}" for x in ok))
     p = _ratio("position_every", float(position_every), dt_sample, "dt_sample")
     fl = _ratio("flush_every", float(flush_every), dt_sample, "dt_sample")
+    k = 1 if kymograph_every is None else _ratio("kymograph_every", float(kymograph_every),
+                                                  dt_sample, "dt_sample")
     return SamplingPlan(dt=dt, dt_sample=dt_sample, sample_every=m, position_every=p,
-                        flush_every=fl)
+                        flush_every=fl, kymograph_every=k)
 
 
 def n_samples_for(t_end, dt_sample):
@@ -156,6 +172,17 @@ class SamplingGrid:
         stop signals and its clock between calls).
     max_chunk : int
         Most samples in one compiled call.
+    kymograph_every : float, optional
+        Interval of stored kymograph rows, a/U0 (a multiple of dt_sample;
+        default None: every sample, as the paper's runs store it).
+    compact_slabs : bool
+        Store the slab series as the smallest unsigned integer type that
+        holds N (uint8 up to N = 255, else uint16 or uint32): exact for the
+        "count" rule, which it needs; readers get float64 back. Default
+        False: float64, as the paper's runs store it.
+    budget_bytes : float, optional
+        The run-file size the intervals were chosen for, bytes (recorded in
+        the run file; nothing enforces it).
     """
 
     dt_sample: float = DT_SAMPLE
@@ -167,6 +194,9 @@ class SamplingGrid:
     flush_every: float = 300.0
     chunk_seconds: float = 0.05
     max_chunk: int = 256
+    kymograph_every: float | None = None
+    compact_slabs: bool = False
+    budget_bytes: float | None = None
 
     def __post_init__(self):
         for name in ("dt_sample", "position_every", "flush_every", "chunk_seconds"):
@@ -182,6 +212,19 @@ class SamplingGrid:
             if getattr(self, name) not in _RULES:
                 raise ValueError(f"SamplingGrid.{name} must be one of {_RULES}, "
                                  f"got {getattr(self, name)!r}")
+        for name in ("kymograph_every", "budget_bytes"):
+            v = getattr(self, name)
+            if v is not None and (isinstance(v, bool)
+                                  or not isinstance(v, (int, float, np.number))
+                                  or not (math.isfinite(v) and v > 0)):
+                raise ValueError(f"SamplingGrid.{name} must be a positive number or None, "
+                                 f"got {v!r}")
+        if type(self.compact_slabs) not in (bool, np.bool_):
+            raise ValueError(f"SamplingGrid.compact_slabs must be True or False, "
+                             f"got {self.compact_slabs!r}")
+        if self.compact_slabs and self.slab_rule != "count":
+            raise ValueError("SamplingGrid.compact_slabs needs slab_rule 'count' (integer "
+                             f"counts), got {self.slab_rule!r}")
 
     def replace(self, **changes):
         """A copy with ``changes`` applied (validated again)."""
@@ -189,16 +232,27 @@ class SamplingGrid:
 
     def plan(self, dt):
         """The grid in steps and samples for time step ``dt`` (:func:`sampling_plan`)."""
-        return sampling_plan(dt, self.dt_sample, self.position_every, self.flush_every)
+        return sampling_plan(dt, self.dt_sample, self.position_every, self.flush_every,
+                             self.kymograph_every)
 
     @classmethod
     def from_run_file(cls, sampling, **overrides):
-        """The grid of a run file's ``sampling`` attributes (intervals in samples there)."""
+        """The grid of a run file's ``sampling`` attributes (intervals in samples there).
+
+        Files written before the kymograph interval, the slab dtype or the
+        budget were recorded have a kymograph row every sample, float64 slabs
+        and no budget.
+        """
         dt_s = float(sampling["dt_sample"])
+        k = int(sampling.get("kymograph_every", 1))
+        budget = sampling.get("budget_bytes")
         kw = dict(dt_sample=dt_s, n_slabs=int(sampling["n_slabs"]),
                   n_bins=int(sampling["n_bins"]), slab_rule=str(sampling["slab_rule"]),
                   kymograph_rule=str(sampling["kymograph_rule"]),
-                  position_every=int(sampling["position_every"]) * dt_s)
+                  position_every=int(sampling["position_every"]) * dt_s,
+                  kymograph_every=None if k == 1 else k * dt_s,
+                  compact_slabs=str(sampling.get("slab_dtype", "float64")) != "float64",
+                  budget_bytes=None if budget is None else float(budget))
         kw.update(overrides)
         return cls(**kw)
 
@@ -215,12 +269,15 @@ class SampleRows:
         ``index * dt_sample``, a/U0.
     slab : (k, n_slabs) float array
         Slab density of each sample.
-    kymo : (k, n_bins) float array
-        Kymograph row of each sample.
+    kymo : (m, n_bins) float array
+        Kymograph rows of the samples on the ``kymograph_every`` grid.
     v_bar : (k,) float array
         Mean downward speed of the spheres, U0.
     n_collisions : (k,) int array
         Contact events since t = 0.
+    kymo_rows : (m,) int array
+        Positions in ``0..k-1`` of the samples that have a kymograph row
+        (all of them when ``kymograph_every`` is one sample).
     frame_rows : (f,) int array
         Positions in ``0..k-1`` of the samples that are also particle frames.
     positions, velocities : (f, N, 3) float arrays
@@ -234,6 +291,7 @@ class SampleRows:
     kymo: np.ndarray
     v_bar: np.ndarray
     n_collisions: np.ndarray
+    kymo_rows: np.ndarray
     frame_rows: np.ndarray
     positions: np.ndarray
     velocities: np.ndarray
@@ -243,7 +301,10 @@ class SampleRows:
 
     def sample_columns(self):
         """The sample rows as a dict of columns (index, step, time, slab, kymo, v_bar,
-        n_collisions)."""
+        n_collisions); only for a kymograph row at every sample."""
+        if len(self.kymo_rows) != len(self.index):
+            raise ValueError("sample_columns needs a kymograph row at every sample; these "
+                             "rows keep one every few samples (use kymo_rows)")
         return {"index": self.index, "step": self.step, "time": self.time, "slab": self.slab,
                 "kymo": self.kymo, "v_bar": self.v_bar, "n_collisions": self.n_collisions}
 
@@ -257,6 +318,14 @@ class SampleRows:
 def frame_rows_of(first, k, plan):
     """Positions in ``0..k-1`` of the samples ``first, ..., first + k - 1`` that are frames."""
     return np.flatnonzero(np.arange(first, first + k) % plan.position_every == 0)
+
+
+def kymo_rows_of(first, k, plan):
+    """Positions in ``0..k-1`` of the samples ``first, ..., first + k - 1`` with a
+    kymograph row."""
+    if plan.kymograph_every == 1:
+        return np.arange(k)
+    return np.flatnonzero(np.arange(first, first + k) % plan.kymograph_every == 0)
 
 
 def sample_rows(z, vz, step, n_collisions, first, grid, plan, lz, positions=None,
@@ -286,6 +355,8 @@ def sample_rows(z, vz, step, n_collisions, first, grid, plan, lz, positions=None
 
     Notes
     -----
+    Kymograph rows are computed only for the samples on the
+    ``kymograph_every`` grid (each row is the one of that sample alone).
     The density rules treat samples independently, so a batch gives the
     rows one call per sample would, bitwise. V-bar is ``-np.mean`` along the
     rows of a C-contiguous copy of vz: numpy then sums each row pairwise, as
@@ -299,6 +370,7 @@ def sample_rows(z, vz, step, n_collisions, first, grid, plan, lz, positions=None
     k = z.shape[0]
     index = np.arange(first, first + k)
     frame_rows = frame_rows_of(first, k, plan)
+    kymo_rows = kymo_rows_of(first, k, plan)
     if positions is not None:
         pos, vel = np.asarray(positions), np.asarray(velocities)
         if len(pos) != len(frame_rows):
@@ -308,7 +380,9 @@ def sample_rows(z, vz, step, n_collisions, first, grid, plan, lz, positions=None
     return SampleRows(
         index=index, step=np.asarray(step, dtype=np.int64), time=index * plan.dt_sample,
         slab=slab_density(z, lz, n_slabs=grid.n_slabs, rule=grid.slab_rule),
-        kymo=kymograph(z, lz, n_bins=grid.n_bins, rule=grid.kymograph_rule),
+        kymo=(kymograph(z if len(kymo_rows) == k else z[kymo_rows], lz, n_bins=grid.n_bins,
+                        rule=grid.kymograph_rule) if len(kymo_rows)
+              else np.zeros((0, grid.n_bins))),
         v_bar=-np.mean(np.ascontiguousarray(vz), axis=1),
         n_collisions=np.asarray(n_collisions, dtype=np.int64),
-        frame_rows=frame_rows, positions=pos, velocities=vel)
+        kymo_rows=kymo_rows, frame_rows=frame_rows, positions=pos, velocities=vel)

@@ -24,6 +24,7 @@ from granviz.runs.runfile import (
     mdanalysis_universe,
     open_run,
 )
+from granviz.runs.storage import projected_file_bytes
 from sim import SimParams
 
 N_SLABS, N_BINS = 20, 80
@@ -74,9 +75,13 @@ def test_round_trip_every_field(written):
         assert rf.schema_version == SCHEMA_VERSION
         assert rf.complete and rf.t_end == 7.2
         assert (rf.n_samples, rf.n_frames) == (25, 5)
+        # projected for t_end = 7.2: 25 samples, 5 frames, 3 wall spheres
+        projected = projected_file_bytes(5, N_SLABS, N_BINS, 25, 1, 5, np.float64,
+                                         n_wall=3)["total"]
         assert rf.sampling == {"dt_sample": 0.3, "sample_every": 6, "position_every": 5,
                                "n_slabs": N_SLABS, "n_bins": N_BINS, "slab_rule": "count",
-                               "kymograph_rule": "volume"}
+                               "kymograph_rule": "volume", "kymograph_every": 1,
+                               "slab_dtype": "float64", "projected_bytes": projected}
         np.testing.assert_array_equal(rf.box, [6.0, 2.0, 40.0])
         np.testing.assert_array_equal(rf.slab_density, d["slab"])
         np.testing.assert_array_equal(rf.kymograph, d["kymo"])

@@ -149,6 +149,57 @@ def test_sigkill_mid_run_then_resume_is_bitwise_the_uninterrupted_run(tmp_path):
             np.testing.assert_array_equal(ca[k], cb[k], err_msg=k)
 
 
+def test_sigkill_then_resume_is_bitwise_with_a_strided_compact_file(tmp_path):
+    """The long-pipe storage (compact slab counts, a kymograph row every 7
+    samples, frames every 11: neither divides the flush interval of 10) resumes
+    after SIGKILL bitwise as the uninterrupted run."""
+    out = tmp_path / "killed.h5"
+    grid = ("SamplingGrid(position_every=3.3, kymograph_every=2.1, compact_slabs=True, "
+            "flush_every=3.0)")
+    code = ("from granviz.runs.runner import run_to_file; "
+            "from granviz.runs.sampling import SamplingGrid; from sim import SimParams; "
+            "run_to_file(SimParams.preset('b', hydro='rpy', seed=6), 100000.0, "
+            f"{str(out)!r}, grid={grid}, progress=False)")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    try:
+        _wait_for_checkpoint(out, proc, 3.0)
+        _wait_for_flushes(out, proc, 4)
+        time.sleep(0.05)
+        proc.send_signal(signal.SIGKILL)
+        proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == -signal.SIGKILL
+    with open_run(out) as rf:
+        ns, t_ck = rf.n_samples, rf.checkpoint_time
+        assert not rf.complete and (ns - 1) % 10 == 0 and ns >= 11
+        assert rf.n_kymograph_rows == -(-ns // 7) and rf.n_frames == -(-ns // 11)
+    t2 = round(t_ck + 6.3, 6)
+    res = run_to_file(None, t2, out, resume=True, progress=False)
+    assert res.complete and res.resumed_from == pytest.approx(t_ck)
+    ref = tmp_path / "ref.h5"
+    from granviz.runs.sampling import SamplingGrid
+    run_to_file(SimParams.preset("b", hydro="rpy", seed=6), t2, ref, progress=False,
+                grid=SamplingGrid(position_every=3.3, kymograph_every=2.1, compact_slabs=True,
+                                  flush_every=3.0))
+    with h5py.File(out, "r") as a, h5py.File(ref, "r") as b:
+        names = []
+        a.visititems(lambda n, o: names.append(n) if isinstance(o, h5py.Dataset) else None)
+        assert "observables/kymograph/time" in names and len(names) > 15
+        for n in names:
+            if n.startswith("granviz/"):
+                continue  # the commit counts flushes, the slots alternate: checked below
+            np.testing.assert_array_equal(a[n][()], b[n][()], err_msg=n)
+        assert a["observables/slab_density/value"].dtype == np.uint8
+    with open_run(out) as a, open_run(ref) as b:
+        ca, cb = a.checkpoint, b.checkpoint
+        assert ca.keys() == cb.keys()
+        for k in ca:
+            np.testing.assert_array_equal(ca[k], cb[k], err_msg=k)
+
+
 def test_sigint_flushes_and_closes_cleanly(tmp_path):
     out = tmp_path / "int.h5"
     proc = subprocess.Popen(GRANVIZ + ["run", "--preset", "a", "--hydro", "none",
