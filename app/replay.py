@@ -80,7 +80,9 @@ def load_replay(path, label=None):
     Raises
     ------
     granviz.runs.runfile.RunFileError
-        Not a run file, or it holds no frames or no samples to replay.
+        Not a run file, it holds no frames or no samples to replay, or its
+        kymograph skips samples (a long-pipe file, see
+        :func:`granviz.runs.storage.plan_storage`).
     OSError, ValueError, KeyError, TypeError
         From reading a damaged file.
     """
@@ -88,6 +90,10 @@ def load_replay(path, label=None):
 
     label = path if label is None else label
     with open_run(path) as rf:
+        if rf.kymograph_every != 1:
+            # the replay's kymograph panel and spectrum follow the sample rows
+            raise RunFileError(f"{label} keeps a kymograph row every {rf.kymograph_every} "
+                               "samples; replay needs one at every sample")
         data = ReplayData(
             label=label, params=rf.params, box=rf.box, dt_sample=rf.dt_sample,
             times=rf.sample_times, kymo=rf.kymograph, slab=rf.slab_density, v_bar=rf.v_bar,

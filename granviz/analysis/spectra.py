@@ -164,6 +164,11 @@ def _periodograms(x, dt_sample, w):
     return np.arange(1, n // 2 + 1, dtype=float), power
 
 
+#: Most values of one block of slab series transformed at a time (64 MB of float64):
+#: a long pipe's record (10^6 samples of 320 slabs) goes column block by block.
+BLOCK_VALUES = 1 << 23
+
+
 def slab_spectrum(series, dt_sample, n_last=N_LAST, window="triangular"):
     """Slab-averaged power spectrum of density fluctuations (Ichiki 1995, sec. 3).
 
@@ -175,7 +180,8 @@ def slab_spectrum(series, dt_sample, n_last=N_LAST, window="triangular"):
     Parameters
     ----------
     series : array_like, shape (T, n_slabs) or (T,)
-        Density of each slab per sample (e.g. :func:`granviz.analysis.density.slab_density`).
+        Density of each slab per sample (e.g. :func:`granviz.analysis.density.slab_density`);
+        integer counts are taken as they are (converted block by block).
     dt_sample : float
         Sampling interval, in a/U0 (the paper's is about 0.3).
     n_last : int or None, optional
@@ -199,8 +205,18 @@ def slab_spectrum(series, dt_sample, n_last=N_LAST, window="triangular"):
         If ``series`` has the wrong shape or NaNs, ``dt_sample`` is not
         positive, or there are fewer than ``n_last`` samples (the message
         says how many there are and how many are needed).
+
+    Notes
+    -----
+    Records of more than :data:`BLOCK_VALUES` values are transformed in
+    blocks of whole slabs and the PSDs summed (the same mean to rounding);
+    smaller ones, the paper's among them, in one go.
     """
-    x = _finite_array(series, "series", (1, 2))
+    x = np.asarray(series) if isinstance(series, np.ndarray) and series.dtype.kind in "iu" \
+        else _finite_array(series, "series", (1, 2))
+    if x.ndim not in (1, 2) or x.size == 0:
+        raise ValueError(f"series must have shape (n,) or (n_samples, n_series), "
+                         f"got shape {x.shape}")
     if x.ndim == 1:
         x = x[:, None]
     dt_sample = positive_float(dt_sample, "dt_sample")
@@ -214,8 +230,16 @@ def slab_spectrum(series, dt_sample, n_last=N_LAST, window="triangular"):
         raise ValueError(f"series has {n_have} samples but n_last={n_last} are needed; "
                          f"run longer or pass a smaller n_last")
     w = _window(window, n_last)
-    f, power = _periodograms(x[-n_last:], dt_sample, w)
-    return f, power.mean(axis=1)
+    x = x[-n_last:]
+    cols = max(1, BLOCK_VALUES // n_last)
+    if cols >= x.shape[1]:
+        f, power = _periodograms(np.asarray(x, dtype=float), dt_sample, w)
+        return f, power.mean(axis=1)
+    total = 0.0
+    for j in range(0, x.shape[1], cols):
+        f, power = _periodograms(np.asarray(x[:, j:j + cols], dtype=float), dt_sample, w)
+        total = total + power.sum(axis=1)
+    return f, total / x.shape[1]
 
 
 # ---------------------------------------------------------------------------
@@ -505,7 +529,7 @@ def alpha_with_error(series, dt_sample, f_lo_over_f0, f_hi_over_f0, n_segments=4
 def analyze_series(slab_series, z_kymo_or_kymo, v, lz, dt_sample, slab_height=4.0,
                    n_last=N_LAST, window="triangular", n_bins=20, n_segments=4,
                    kymo_input="auto", kymo_bins=80, kymo_rule="volume", max_lag=None,
-                   vc_bin=None):
+                   vc_bin=None, kymo_dt=None):
     """V_c, V-bar, f_c/f0, f_s/f0 and alpha of one run (Ichiki 1995, Table II).
 
     Definitions (Ichiki 1995, sec. 3): ``f0 = 1 / (n_last dt_sample)``,
@@ -522,7 +546,7 @@ def analyze_series(slab_series, z_kymo_or_kymo, v, lz, dt_sample, slab_height=4.
     z_kymo_or_kymo : array_like, shape (T_k, N, 3), (T_k, N) or (T_k, n_bins)
         Either positions (all components, or z heights only) from which a
         kymograph of ``kymo_bins`` bins is built, or a kymograph itself;
-        sampled every ``dt_sample``.
+        rows ``kymo_dt`` apart.
     v : array_like, shape (T_v, N, 3) or (T_v, N)
         Velocities (or their z components), in U0.
     lz : float
@@ -552,6 +576,10 @@ def analyze_series(slab_series, z_kymo_or_kymo, v, lz, dt_sample, slab_height=4.
         (paper run (d)) decorrelates within ~25 a/U0 and the estimator
         follows single spheres instead (measured: V_c 0.516 on 1 a bins,
         0.233 on 4 a bins; runs (b), (c) agree at both scales).
+    kymo_dt : float, optional
+        Time between the rows of ``z_kymo_or_kymo``, a/U0 (default
+        ``dt_sample``; a run file may keep a kymograph row only every few
+        samples, :attr:`granviz.runs.runfile.RunFile.kymograph_dt`).
 
     Returns
     -------
@@ -604,7 +632,8 @@ def analyze_series(slab_series, z_kymo_or_kymo, v, lz, dt_sample, slab_height=4.
 
     vc_bin = slab_height if vc_bin is None else positive_float(vc_bin, "vc_bin")
     kymo_vc = _density.smooth_kymograph(kymo, lz / kymo.shape[1], vc_bin)
-    cluster = _density.cluster_speed_detail(kymo_vc, lz / kymo_vc.shape[1], dt_sample,
+    kymo_dt = dt_sample if kymo_dt is None else positive_float(kymo_dt, "kymo_dt")
+    cluster = _density.cluster_speed_detail(kymo_vc, lz / kymo_vc.shape[1], kymo_dt,
                                             max_lag=max_lag)
     v_c = cluster["speed"]
     v_bar = _density.mean_settling_speed(v)

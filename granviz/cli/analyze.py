@@ -94,9 +94,10 @@ def analyze_file(path, n_last=None, window="triangular", n_segments=4):
         n_samples = rf.n_samples
         n, note = choose_n_last(n_samples, n_last)
         slab = rf.slab_density[-n:]
-        kymo = rf.kymograph[-n:]
+        kymo = rf.kymograph[rf.kymograph_slice(-n, None)]  # the record's rows
         v_bar = rf.v_bar[-n:]
         dt_s = rf.dt_sample
+        kymo_dt = rf.kymograph_dt
         contacts = rf.contact_diagnostics
     lz = float(params.box[2])
     # The V-bar series is already -<v_z> over the spheres, sampled every
@@ -104,7 +105,7 @@ def analyze_file(path, n_last=None, window="triangular", n_segments=4):
     try:
         res = analyze_series(slab, kymo, -v_bar[:, None], lz, dt_s,
                              slab_height=lz / int(sm["n_slabs"]), n_last=n, window=window,
-                             n_segments=n_segments, kymo_input="kymograph")
+                             n_segments=n_segments, kymo_input="kymograph", kymo_dt=kymo_dt)
     except ValueError as exc:
         raise CommandError(f"{path}: cannot analyse: {exc}") from None
     notes = [s for s in (note, res.get("note", "")) if s]

@@ -51,7 +51,8 @@ def transient_time(slab_series, v_bar, dt_sample=DT_SAMPLE, smooth=150.0, band=1
     Parameters
     ----------
     slab_series : array_like, shape (T, n_slabs)
-        Slab densities, sampled every ``dt_sample``, from t = 0.
+        Slab densities, sampled every ``dt_sample``, from t = 0 (float, or
+        integer counts as a compact run file stores them).
     v_bar : array_like, shape (T,)
         Mean downward speed per sample, U0.
     dt_sample : float
@@ -66,7 +67,9 @@ def transient_time(slab_series, v_bar, dt_sample=DT_SAMPLE, smooth=150.0, band=1
     float
         Transient time, a/U0.
     """
-    s = np.asarray(slab_series, dtype=float)
+    s = np.asarray(slab_series)
+    if s.dtype.kind not in "fiu":
+        s = s.astype(float)
     vb = np.asarray(v_bar, dtype=float)
     if s.ndim != 2 or vb.shape != (s.shape[0],):
         raise ValueError(f"slab_series must be (T, n_slabs) and v_bar (T,), got {s.shape} "
@@ -77,8 +80,13 @@ def transient_time(slab_series, v_bar, dt_sample=DT_SAMPLE, smooth=150.0, band=1
     if s.shape[0] < 2 * w + 2:
         raise ValueError(f"slab_series has {s.shape[0]} samples; transient_time needs at "
                          f"least {2 * w + 2} (twice the smoothing window)")
+    # the variance across slabs, sample block by sample block (each row alone, so
+    # bitwise the whole array's; integer counts are converted a block at a time)
+    rows = max(1, (1 << 22) // max(1, s.shape[1]))
+    var = np.concatenate([np.asarray(s[i:i + rows], dtype=float).var(axis=1)
+                          for i in range(0, s.shape[0], rows)])
     out = 0.0
-    for q in (s.var(axis=1), vb):
+    for q in (var, vb):
         qs = np.convolve(q, np.ones(w) / w, mode="valid")
         m = float(np.mean(q[q.size // 2:]))
         # floor: a constant series (V-bar of run (e)) has s = 0 up to rounding
@@ -138,10 +146,13 @@ def analyze_run(path, t_end=None, n_last=None, window="triangular", kymo_t_max=N
         ``f_c_over_f0``, ``f_s_over_f0``, ``alpha``, ``alpha_err`` (4
         segments), ``alpha_full``, ``note``; ``vc_bin`` (a, as used),
         ``kymo_bin`` (a), ``V_c_unsmoothed`` (V_c on the kymograph's own
-        bins, no smoothing); the arrays ``slab`` (n_last,
-        n_slabs), ``slab_volume`` (same, volume rule from the kymograph, or
-        None), ``kymo`` (n_last, n_bins), ``v_bar`` (n_last,); and
-        ``kymo_fig``/``t_fig`` when ``kymo_t_max`` is given.
+        bins, no smoothing); ``kymo_dt`` (a/U0 between kymograph rows: dt_sample,
+        or a multiple where the file keeps a row every few samples); the arrays
+        ``slab`` (n_last, n_slabs), ``slab_volume`` (same, volume rule from the
+        kymograph, or None when the kymograph skips samples), ``kymo`` (the
+        kymograph rows of those samples, (n_last, n_bins) with a row at every
+        sample), ``v_bar`` (n_last,); and ``kymo_fig``/``t_fig`` when
+        ``kymo_t_max`` is given.
     """
     from granviz.analysis.density import cluster_speed
     from granviz.runs.runfile import open_run
@@ -154,20 +165,28 @@ def analyze_run(path, t_end=None, n_last=None, window="triangular", kymo_t_max=N
         keep = times <= (np.inf if t_end is None else float(t_end) + 1e-9)
         n_samples = int(np.count_nonzero(keep))
         slab_all = rf.slab_density[:n_samples]
-        kymo_all = rf.kymograph[:n_samples]
         vb_all = rf.v_bar[:n_samples]
         dt_s = rf.dt_sample
+        n = choose_n_last(n_samples, n_last)
+        # the kymograph rows of samples 0 .. n_samples - 1 (every sample, or every
+        # kymograph_every-th) and of the record's samples
+        k_all = rf.kymograph_slice(0, n_samples)
+        k_rec = rf.kymograph_slice(n_samples - n, n_samples)
+        kymo_all = rf.kymograph[:k_all.stop]
+        kymo_times = rf.kymograph_times[:k_all.stop]
+        kymo_dt = rf.kymograph_dt
+        every = rf.kymograph_every
     times = times[:n_samples]
-    n = choose_n_last(n_samples, n_last)
     lz = float(params.box[2])
     n_slabs, n_bins = int(sm["n_slabs"]), int(sm["n_bins"])
     slab_h = lz / n_slabs
-    slab, kymo, vb = slab_all[-n:], kymo_all[-n:], vb_all[-n:]
+    slab, kymo, vb = slab_all[-n:], kymo_all[k_rec], vb_all[-n:]
     vc_bin = slab_h if vc_bin is None else vc_bin
     res = analyze_series(slab, kymo, -vb[:, None], lz, dt_s, slab_height=slab_h, n_last=n,
-                         window=window, kymo_input="kymograph", vc_bin=vc_bin)
+                         window=window, kymo_input="kymograph", vc_bin=vc_bin,
+                         kymo_dt=kymo_dt)
     slab_volume = None
-    if sm["kymograph_rule"] == "volume" and n_bins % n_slabs == 0:
+    if sm["kymograph_rule"] == "volume" and n_bins % n_slabs == 0 and every == 1:
         # volume in a slab is the sum of the volumes in its kymograph bins
         # (the cap integrals telescope), so the volume-rule series is exact
         slab_volume = kymo.reshape(n, n_slabs, n_bins // n_slabs).sum(axis=2)
@@ -180,14 +199,14 @@ def analyze_run(path, t_end=None, n_last=None, window="triangular", kymo_t_max=N
            "t_spectrum_start": float(times[-n]), "transient": tr,
            "slab_rule": sm["slab_rule"], "kymograph_rule": sm["kymograph_rule"],
            "slab": slab, "slab_volume": slab_volume, "kymo": kymo, "v_bar": vb,
-           "vc_bin": float(vc_bin), "kymo_bin": lz / n_bins,
-           "V_c_unsmoothed": cluster_speed(kymo, lz / n_bins, dt_s)}
+           "vc_bin": float(vc_bin), "kymo_bin": lz / n_bins, "kymo_dt": kymo_dt,
+           "V_c_unsmoothed": cluster_speed(kymo, lz / n_bins, kymo_dt)}
     for k in ("V_c", "V_bar", "f_c_over_f0", "f_s_over_f0", "alpha", "alpha_err",
               "alpha_full", "note"):
         out[k] = res[k]
     if kymo_t_max is not None:
-        sel = times <= float(kymo_t_max) + 1e-9
-        out["kymo_fig"], out["t_fig"] = kymo_all[sel], times[sel]
+        sel = kymo_times <= float(kymo_t_max) + 1e-9
+        out["kymo_fig"], out["t_fig"] = kymo_all[sel], kymo_times[sel]
     return out
 
 
@@ -273,7 +292,7 @@ def summarize_runs(analyses, window="triangular", n_segments=4):
         kymo_seg = _segments(a0["kymo"], n_segments)
         # the same smoothing as the per-seed V_c of analyze_run
         vc = [cluster_speed(smooth_kymograph(kk, a0["kymo_bin"], a0["vc_bin"]),
-                            a0["kymo_bin"], dt_s) for kk in kymo_seg]
+                            a0["kymo_bin"], a0.get("kymo_dt", dt_s)) for kk in kymo_seg]
         vb = [float(np.mean(v)) for v in _segments(a0["v_bar"], n_segments)]
         pieces = {"count": _segments(a0["slab"], n_segments)}
         if a0["slab_volume"] is not None:
@@ -382,7 +401,7 @@ def _unsmoothed_v_c(out, analyses, method, n_segments, lz, dt_s, f0, hi, window,
     if method == "seeds":
         vc = [a["V_c_unsmoothed"] for a in analyses]
     else:
-        vc = [cluster_speed(kk, a0["kymo_bin"], dt_s)
+        vc = [cluster_speed(kk, a0["kymo_bin"], a0.get("kymo_dt", dt_s))
               for kk in _segments(a0["kymo"], n_segments)]
     st = seed_stat(vc, method)
     out["sensitivity"]["V_c_unsmoothed"] = st

@@ -50,17 +50,20 @@ def _upto(rf, t_end):
     return ns, nf
 
 
-def spectrum_of_run(slab, kymo, v_bar, lz, dt_sample, slab_height):
+def spectrum_of_run(slab, kymo, v_bar, lz, dt_sample, slab_height, kymo_dt=None):
     """Spectrum and fit of the newest samples, or None if there are too few.
 
     Parameters
     ----------
     slab : (T, n_slabs) array
-    kymo : (T, n_bins) array
+    kymo : (T_k, n_bins) array
+        Kymograph rows ``kymo_dt`` apart, the last at the last sample.
     v_bar : (T,) array
         Mean downward speed per sample, U0.
     lz, dt_sample, slab_height : float
         Cell height (a), sampling interval (a/U0), slab height (a).
+    kymo_dt : float, optional
+        Time between kymograph rows, a/U0 (default ``dt_sample``).
 
     Returns
     -------
@@ -78,7 +81,8 @@ def spectrum_of_run(slab, kymo, v_bar, lz, dt_sample, slab_height):
         return analyze_series(np.asarray(slab[-n_used:], float),
                               np.asarray(kymo[-min(n, VC_ROWS):], float),
                               -np.asarray(v_bar[-n_used:], float)[:, None], lz, dt_sample,
-                              slab_height=slab_height, n_last=n_used, kymo_input="kymograph")
+                              slab_height=slab_height, n_last=n_used, kymo_input="kymograph",
+                              kymo_dt=kymo_dt)
     except ValueError:
         return None
 
@@ -116,8 +120,10 @@ def three_panel_figure_of_run(path, t_end=None, color_by="speed"):
                                f"{rf.path}: fewer than 2 samples or no particle frame")
         p = rf.params
         box = rf.box
-        t = rf.sample_times[:ns]
-        kymo = rf.kymograph[:ns]
+        rows = rf.kymograph_slice(0, ns)  # a row every sample, or every few
+        t = rf.kymograph_times[rows]
+        kymo = rf.kymograph[rows]
+        kymo_dt = rf.kymograph_dt
         slab = rf.slab_density[:ns]
         v_bar = rf.v_bar[:ns]
         pos = rf.positions[nf - 1]
@@ -126,7 +132,7 @@ def three_panel_figure_of_run(path, t_end=None, color_by="speed"):
         wall = rf.wall_positions
         dt_s = rf.dt_sample
     lz = float(box[2])
-    res = spectrum_of_run(slab, kymo, v_bar, lz, dt_s, lz / slab.shape[1])
+    res = spectrum_of_run(slab, kymo, v_bar, lz, dt_s, lz / slab.shape[1], kymo_dt)
     with ParticleRenderer(box, window_size=(260, 900), color_by=color_by,
                           multi_samples=4) as r:
         img = r.render(pos, vel, wall if len(wall) else None)

@@ -75,7 +75,8 @@ def measure_run(path, t_start=None, gap=LINK_GAP):
         stimes = st[keep]
         vbar = rf.v_bar[keep]
         slab = rf.slab_density[keep]
-        kymo = rf.kymograph[keep]
+        kymo = rf.kymograph[rf.kymograph_times >= t0 - 1e-9]
+        dt_k = rf.kymograph_dt  # rows may be every few samples
         sampling = rf.sampling
         wall = rf.wall_positions
     n = pos.shape[1]
@@ -88,10 +89,9 @@ def measure_run(path, t_start=None, gap=LINK_GAP):
               else np.full(len(ft), np.nan))
     lz = float(box[2])
     bin_h = lz / kymo.shape[1]
-    dt_s = float(sampling["dt_sample"])
     if kymo.shape[0] >= 3:
-        v_c = cluster_speed(smooth_kymograph(kymo, bin_h, PATTERN_SMOOTHING), bin_h, dt_s)
-        persist = pattern_persistence(kymo, bin_h, dt_s)
+        v_c = cluster_speed(smooth_kymograph(kymo, bin_h, PATTERN_SMOOTHING), bin_h, dt_k)
+        persist = pattern_persistence(kymo, bin_h, dt_k)
     else:
         v_c = persist = math.nan
     return {

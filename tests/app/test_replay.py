@@ -35,3 +35,15 @@ def test_a_file_that_is_no_run_file_is_refused(tmp_path):
     bad.write_bytes(b"not an HDF5 file")
     with pytest.raises(RunFileError):
         load_replay(bad)
+
+
+def test_a_file_with_a_kymograph_every_few_samples_is_refused(tmp_path):
+    from granviz.runs.runfile import RunFileError
+    from granviz.runs.runner import run_to_file
+    from granviz.runs.sampling import SamplingGrid
+
+    path = tmp_path / "long_pipe.h5"
+    run_to_file(SimParams(st=10.0, n=6, hydro="none", seed=1), 9.0, path, progress=False,
+                grid=SamplingGrid(kymograph_every=1.2))
+    with pytest.raises(RunFileError, match="every 4 samples; replay needs one at every"):
+        load_replay(path)

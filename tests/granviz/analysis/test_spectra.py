@@ -284,3 +284,22 @@ def test_analyze_series_refuses_ambiguous_heights(synthetic_run):
         analyze_series(slabs, z, vz, LZ, DT, n_last=4096, kymo_input="guess")
     with pytest.raises(ValueError, match="16384"):
         analyze_series(slabs, z, vz, LZ, DT, kymo_input="positions")
+
+
+def test_long_records_go_block_by_block_and_counts_are_taken_as_they_are(monkeypatch):
+    """A record of more than BLOCK_VALUES values is transformed in blocks of slabs:
+    the same slab-averaged spectrum to rounding; integer counts (a compact run file)
+    give bitwise the spectrum and the transient of the same counts as floats."""
+    from granviz.analysis import spectra
+    from granviz.paper.table2 import transient_time
+
+    rng = np.random.default_rng(5)
+    counts = rng.poisson(1.5, size=(4096, 24)).astype(np.uint8)
+    f, whole = spectra.slab_spectrum(counts.astype(float), 0.3, 4096)
+    _, as_int = spectra.slab_spectrum(counts, 0.3, 4096)
+    np.testing.assert_array_equal(as_int, whole)
+    monkeypatch.setattr(spectra, "BLOCK_VALUES", 4096 * 5)  # blocks of 5 slabs: 5 blocks
+    _, blocked = spectra.slab_spectrum(counts, 0.3, 4096)
+    np.testing.assert_allclose(blocked, whole, rtol=1e-13)  # the sums' order differs
+    vb = np.full(4096, 0.3) + rng.normal(0, 0.01, 4096)
+    assert transient_time(counts, vb) == transient_time(counts.astype(float), vb)

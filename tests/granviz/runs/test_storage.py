@@ -187,3 +187,34 @@ def test_old_files_without_the_storage_attributes_still_load(tmp_path):
         assert g.kymograph_every is None and not g.compact_slabs and g.budget_bytes is None
     res = run_to_file(None, 6.0, path, resume=True, progress=False)
     assert res.complete and res.n_samples == 21
+
+
+def test_analyses_read_a_strided_file(tmp_path):
+    """Table II's analysis, the cluster measures and ``granviz analyze`` on a file with a kymograph row every 4 samples and frames every
+    6 a/U0, against the same run stored in full: the slab spectra and alpha are
+    bitwise the same; V_c from the strided kymograph within 2 % (measured 0.3 %
+    here; on the pipe-length study's files at Lz = 80 ... 640, V_c moved by at
+    most 1 % for kymograph rows up to 14.4 a/U0 apart)."""
+    from granviz.cli.analyze import analyze_file
+    from granviz.paper.table2 import analyze_run
+    from granviz.runs.measures import measure_run
+
+    params = SimParams.preset("b", dt=0.3, r_lub=5.0, hydro_every=4, seed=1)
+    full, strided = tmp_path / "full.h5", tmp_path / "strided.h5"
+    run_to_file(params, 1300.0, full, grid=SamplingGrid(position_every=1.5), progress=False)
+    run_to_file(params, 1300.0, strided, progress=False,
+                grid=SamplingGrid(position_every=6.0, kymograph_every=1.2, compact_slabs=True))
+    a, b = analyze_run(full), analyze_run(strided)
+    assert a["n_last"] == b["n_last"] == 4096
+    np.testing.assert_array_equal(a["slab"], b["slab"])
+    assert a["alpha"] == b["alpha"] and math.isfinite(a["alpha"])
+    assert b["kymo"].shape == (1024, 80) and b["kymo_dt"] == pytest.approx(1.2)
+    assert b["slab_volume"] is None and a["slab_volume"] is not None
+    assert b["V_c"] == pytest.approx(a["V_c"], rel=0.02) and a["V_c"] > 0.05
+    ma, mb = measure_run(full), measure_run(strided)
+    assert mb["V_c"] == pytest.approx(ma["V_c"], rel=0.02)
+    assert mb["collision_rate"] == ma["collision_rate"]
+    assert mb["dt_frame"] == pytest.approx(6.0) and mb["n_frames"] >= 100
+    assert math.isfinite(mb["cluster_lifetime"]) and math.isfinite(mb["pattern_persistence"])
+    fa, fb = analyze_file(str(full), None), analyze_file(str(strided), None)
+    assert fb["alpha"] == fa["alpha"] and fb["V_c"] == pytest.approx(fa["V_c"], rel=0.02)
