@@ -4,6 +4,9 @@ Each (St', Lz, seed) is one task and one run file in ``--out``; finished
 files are skipped, partial ones resumed, lost workers' tasks retried (see
 :mod:`granviz.studies.pipe_length`). Writes ``pipe_length.json``,
 ``pipe_length.md`` and the figures ``pipe_length_*.png`` to ``--out``.
+``--plan`` runs nothing: it prints the planned runs (record lengths, storage
+intervals, projected file sizes, estimated wall time) and writes them to
+``pipe_length_plan.json``/``.md`` in ``--out``.
 """
 
 from __future__ import annotations
@@ -49,6 +52,12 @@ def add_arguments(p):
                    help="workers of the default LocalCluster (default 2)")
     p.add_argument("--retries", type=int, default=3,
                    help="extra attempts of a run after an error or lost workers (default 3)")
+    p.add_argument("--budget", type=positive_float, default=1.0, metavar="GB",
+                   help="largest run file in GB (1e9 bytes; default 1): sets the kymograph "
+                        "and frame intervals; a run over it is refused")
+    p.add_argument("--plan", action="store_true",
+                   help="run nothing: print the planned runs, their record lengths, storage "
+                        "intervals, projected file sizes and estimated wall time")
     p.add_argument("--report-only", action="store_true",
                    help="run nothing: analyse the finished run files in --out, list the missing")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -83,6 +92,8 @@ def main(args):
     from granviz.runs.runfile import RunFileError
     from granviz.studies.pipe_length import (
         pipe_length_markdown,
+        pipe_length_plan,
+        plan_markdown,
         report_finished,
         run_pipe_length,
     )
@@ -91,13 +102,36 @@ def main(args):
         raise CommandError("--workers sizes the LocalCluster; it makes no sense with --scheduler")
     if not (math.isfinite(args.t_skip) and args.t_skip >= 0):
         raise CommandError(f"--t-skip must be a time >= 0, got {args.t_skip:g}")
+    if args.plan and args.report_only:
+        raise CommandError("--plan and --report-only exclude each other")
     over, label, note = hydro_settings(args)
+    budget = args.budget * 1e9
     try:
+        if args.plan:
+            import json
+            import os
+
+            from granviz.checks import json_safe
+            from granviz.studies.tasks import atomic_write
+            plan = pipe_length_plan(args.out, lengths=args.lengths, st_values=args.st,
+                                    seeds=args.seeds, overrides=over, f0_factor=args.f0_factor,
+                                    t_record=args.t_record, t_skip=args.t_skip,
+                                    budget_bytes=budget, n_workers=args.workers)
+            plan["settings"]["hydro_label"] = label
+            md = plan_markdown(plan)
+            print(md, end="")
+            os.makedirs(args.out, exist_ok=True)
+            paths = [os.path.join(args.out, "pipe_length_plan." + e) for e in ("json", "md")]
+            atomic_write(paths[0], json.dumps(json_safe(plan), indent=1, allow_nan=False))
+            atomic_write(paths[1], md)
+            print("wrote " + ", ".join(paths))
+            return 0
         if args.report_only:
             s = report_finished(args.out, lengths=args.lengths, st_values=args.st,
                                 seeds=args.seeds, overrides=over, hydro_label=label,
                                 accuracy_note=note, f0_factor=args.f0_factor,
-                                t_record=args.t_record, t_skip=args.t_skip)
+                                t_record=args.t_record, t_skip=args.t_skip,
+                                budget_bytes=budget)
             print(pipe_length_markdown(s))
             print("wrote " + ", ".join(s["paths"].values()))
             return 0
@@ -106,7 +140,8 @@ def main(args):
                             accuracy_note=note, f0_factor=args.f0_factor,
                             t_record=args.t_record, t_skip=args.t_skip,
                             scheduler=args.scheduler, n_workers=args.workers,
-                            retries=args.retries, progress=not args.no_progress)
+                            retries=args.retries, progress=not args.no_progress,
+                            budget_bytes=budget)
     except (ValueError, RunFileError) as exc:
         raise CommandError(str(exc)) from None
     print(pipe_length_markdown(s))

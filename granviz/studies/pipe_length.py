@@ -14,21 +14,28 @@ file ``<out>/st<St'>_lz<Lz>_seed<seed>.h5``, designed like
 when complete (a file without ``.part`` is a finished run, skipped on a
 rerun); a partial file is resumed from its last checkpoint; a lock file
 keeps two tasks off one file; tasks lost with a worker are resubmitted.
-The sampling grid keeps the paper's slab height of 4 a (``n_slabs = Lz /
-4``, so f_s = V-bar / 4a keeps its meaning) and kymograph bins of 1 a
-(``n_bins = Lz``) at every sample of 0.3 a/U0; particle frames are kept
-every ``position_every = 15 Lz / 80`` a/U0 (the reproduce runs' 15 a/U0 at
-Lz = 80), so the frames of a run of fixed duration take the same space
-at every Lz.
+Storage.  The sampling grid keeps the paper's slab height of 4 a
+(``n_slabs = Lz / 4``, so f_s = V-bar / 4a keeps its meaning) at every
+sample of 0.3 a/U0, stored as integer counts (exact), and kymograph bins of
+1 a.  A run file must stay within a budget (:data:`DEFAULT_BUDGET`, 1 GB):
+:func:`granviz.runs.storage.plan_storage` keeps the kymograph at every
+sample and the frames every 15 a/U0 (the reproduce runs') when both fit,
+and otherwise coarsens their intervals, half of the remaining budget each.
+Every run's intervals and projected size are in the outputs
+(``settings.storage``) and in its run file's ``sampling`` attributes; a run
+whose slab series alone exceeds the budget is refused.
 
 Record length.  The spectral record must resolve the low-frequency end:
 ``f0 = 1 / T_rec <= f_c / f0_factor`` with ``f_c = V_c / Lz`` (the return
 frequency of a cluster), i.e. ``T_rec >= f0_factor Lz / V_c``.  V_c is not
-known before the run, so the record is planned from a guess (the Lz = 80
-values of Table II, measured: 0.089 at St' = 10, 0.211 at St' = 100) and
-checked afterwards with the measured V_c (``f_c_over_f0`` per run).  A run
-lasts ``t_skip + T_rec``; its first ``t_skip`` a/U0 (the transient from the
-random start) are not analysed.
+known before the run and falls as the clusters coarsen with Lz (fewer bands
+per 80 a, slower patterns; :data:`VC_MEASURED`), so the record is planned
+from a conservative V_c per Lz (:func:`planned_vc`): the slowest seed
+measured at the longest measured length up to Lz, lowered for longer pipes
+by the steepest power law in Lz measured between consecutive lengths at
+that St'.  The measured V_c checks it afterwards (``f_c_over_f0`` per run).
+A run lasts ``t_skip + T_rec``; its first ``t_skip`` a/U0 (the transient
+from the random start) are not analysed.
 
 Analysis of one run (:func:`analyze_pipe_run`), over the samples after
 ``t_skip``: V-bar (mean downward speed), V_c (kymograph smoothed over the
@@ -53,6 +60,7 @@ in U0/a against Lz.
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import time as _time
@@ -62,24 +70,30 @@ import numpy as np
 
 from granviz.checks import json_safe
 from granviz.paper.table2 import seed_stat
-from granviz.runs.campaign import ensure_run, file_state
+from granviz.runs.campaign import POSITION_EVERY, ensure_run, file_state
 from granviz.runs.sampling import DT_SAMPLE, SamplingGrid
+from granviz.runs.storage import DEFAULT_BUDGET, plan_storage
 from granviz.studies.tasks import FileLock, atomic_write, run_tasks
 
 __all__ = [
+    "COST_MS_PER_SAMPLE",
+    "DEFAULT_BUDGET",
     "DEFAULT_LENGTHS",
     "DEFAULT_ST",
     "DENSITY",
     "SLAB_HEIGHT",
-    "VC_GUESS",
+    "VC_MEASURED",
     "PipeRun",
     "analyze_pipe_run",
+    "cost_per_sample",
     "count_bands",
-    "estimate_file_bytes",
+    "fft_size",
     "pipe_grid",
     "pipe_length_markdown",
+    "pipe_length_plan",
     "pipe_length_specs",
-    "position_every_for",
+    "plan_markdown",
+    "planned_vc",
     "record_time",
     "report_finished",
     "run_pipe_length",
@@ -95,9 +109,20 @@ SLAB_HEIGHT = 4.0
 KYMO_BIN = 1.0
 DEFAULT_LENGTHS = (80.0, 160.0, 320.0, 640.0, 1280.0)
 DEFAULT_ST = (10.0, 100.0)
-#: V_c planned for the record length, U0 (Table II at Lz = 80, this code, 5 seeds:
-#: 0.089 at St' = 10, 0.211 at St' = 100); other St' use the smaller one.
-VC_GUESS = {10.0: 0.089, 100.0: 0.211}
+#: V_c measured by this study, U0: {St': {Lz: (mean over seeds, slowest seed)}}
+#: (assets/pipe_length.json, `auto` fidelity at 5 %: sd r_lub 5, v_t every 4
+#: steps, dt 0.3; 3 seeds, 2 at St' = 10 and Lz = 160).  V_c falls with Lz as the
+#: bands coarsen (bands per 80 a, St' = 100: 1.95, 0.85, 0.64 at Lz = 80, 160, 320).
+VC_MEASURED = {10.0: {80.0: (0.0998, 0.0782), 160.0: (0.0661, 0.0652)},
+               100.0: {80.0: (0.2383, 0.2036), 160.0: (0.1374, 0.1362),
+                       320.0: (0.1066, 0.1041)}}
+#: Cost of the study's runs, ms of one process per sample of 0.3 a/U0, at the
+#: `auto` 5 % settings: {Lz: (fastest, median)} of 3 repeats of `Simulation.step`
+#: under the shared machine's load (assets/pipe_length.md; 80-320: single
+#: measurements, both columns alike).  Without jams: a jammed St' = 10 run costs
+#: 100-400 times more per sample.
+COST_MS_PER_SAMPLE = {80.0: (0.021, 0.021), 160.0: (0.18, 0.18), 320.0: (1.3, 1.3),
+                      640.0: (4.5, 6.3), 1280.0: (11.7, 36.7), 2560.0: (65.0, 133.0)}
 #: Transient not analysed, a/U0.
 T_SKIP = 1500.0
 #: A kymograph bin is dense above this multiple of the row's mean (smoothed over 4 a).
@@ -127,8 +152,13 @@ class PipeRun:
     t_skip : float
         Transient left out of the analysis, a/U0.
     grid : SamplingGrid
+        The storage plan's grid (intervals chosen for the budget).
     path : str
         Final run file.
+    storage : granviz.runs.storage.StoragePlan, optional
+        Intervals and projected size of the run file.
+    vc_planned : float
+        The V_c the record was planned for, U0 (NaN with a fixed record).
     """
 
     st: float
@@ -139,6 +169,8 @@ class PipeRun:
     t_skip: float
     grid: object
     path: str
+    storage: object = None
+    vc_planned: float = math.nan
 
     @property
     def key(self):
@@ -149,48 +181,120 @@ def _tag(st):
     return "inf" if math.isinf(st) else f"{st:g}"
 
 
+def planned_vc(lz, st):
+    """Conservative V_c for planning the record of a pipe of length ``lz``, U0.
+
+    The slowest seed of :data:`VC_MEASURED` at the longest measured length
+    ``L_m <= lz`` (the shortest measured one for a shorter pipe), times
+    ``(lz / L_m) ** -b`` with ``b`` the steepest slope of log V_c (seed mean)
+    against log Lz between consecutive measured lengths at this St'
+    (St' = 10: 0.59, from 80 to 160; St' = 100: 0.79, from 80 to 160, and
+    0.37 from 160 to 320).  A St' not measured takes the smaller of the
+    measured St' values' plans.
+
+    Conservative by construction (the slowest seed, the steepest decline);
+    runs that did not finish measure more: St' = 100 at Lz = 640 0.100 and
+    0.103 (2 seeds, to t = 8834 and 10500 a/U0) against 0.060 planned,
+    St' = 10 at Lz = 320 0.068 (one seed, to t = 8315, jammed from 7674)
+    against 0.043.
+
+    Returns
+    -------
+    v_c : float
+        U0.
+    how : str
+        The rule as applied, in words.
+    """
+    lz, st = float(lz), float(st)
+    if st not in VC_MEASURED:
+        plans = [planned_vc(lz, s) + (s,) for s in VC_MEASURED]
+        v, how, s_min = min(plans)
+        return v, f"St' = {_tag(st)} not measured: the smaller plan, St' = {_tag(s_min)}'s ({how})"
+    table = VC_MEASURED[st]
+    lengths = sorted(table)
+    slopes = [math.log(table[a][0] / table[b][0]) / math.log(b / a)
+              for a, b in itertools.pairwise(lengths)]
+    b = max(slopes) if slopes else max(
+        math.log(t[a][0] / t[c][0]) / math.log(c / a)
+        for t in VC_MEASURED.values() for a, c in itertools.pairwise(sorted(t)))
+    below = [L for L in lengths if L <= lz + 1e-9]
+    lm = below[-1] if below else lengths[0]
+    v_slow = table[lm][1]
+    if lz <= lm:
+        return v_slow, f"slowest seed at Lz = {lm:g}"
+    v = v_slow * (lz / lm) ** (-b)
+    return v, f"slowest seed at Lz = {lm:g} ({v_slow:g}) x (Lz / {lm:g})^-{b:.2f}"
+
+
+def fft_size(n):
+    """The smallest even number >= ``n`` with no prime factor above 5.
+
+    numpy's FFT of a length with a large prime factor (900 926 = 2 x 13 x
+    34651) takes several times as long as of a 5-smooth one (README, "Pipe
+    length"); the planned records have such lengths.
+    """
+    m = max(2, int(n))
+    while True:
+        k = m
+        for p in (2, 3, 5):
+            while k % p == 0:
+                k //= p
+        if k == 1 and m % 2 == 0:
+            return m
+        m += 1
+
+
 def record_time(lz, st, f0_factor=4.0, vc_guess=None):
     """Spectral record needed for ``f0 <= f_c / f0_factor``, a/U0.
 
-    ``T_rec = f0_factor Lz / V_c`` with V_c from ``vc_guess`` (default
-    :data:`VC_GUESS`), rounded up to an even number of samples of 0.3 a/U0.
+    ``T_rec = f0_factor Lz / V_c`` with V_c from :func:`planned_vc` (or, given
+    ``vc_guess``, a dict St' -> V_c for every Lz; other St' take its smallest),
+    rounded up to a number of samples of 0.3 a/U0 that :func:`fft_size` gives.
     """
-    g = VC_GUESS if vc_guess is None else vc_guess
-    vc = g.get(float(st), min(g.values()))
-    n = int(math.ceil(float(f0_factor) * float(lz) / vc / DT_SAMPLE))
-    n += n % 2
-    return n * DT_SAMPLE
-
-
-def position_every_for(lz):
-    """Interval of stored particle frames, a/U0: 15 a/U0 per 80 a of pipe."""
-    return 15.0 * max(1, int(round(float(lz) / 80.0)))
+    if vc_guess is None:
+        vc = planned_vc(lz, st)[0]
+    else:
+        vc = vc_guess.get(float(st), min(vc_guess.values()))
+    n = int(math.ceil(float(f0_factor) * float(lz) / vc / DT_SAMPLE - 1e-9))
+    return fft_size(n) * DT_SAMPLE
 
 
 def pipe_grid(lz):
-    """The sampling grid of a pipe of length ``lz`` (slabs of 4 a, bins of 1 a)."""
+    """The finest sampling grid of a pipe of length ``lz``: slabs of 4 a (counts,
+    stored compact), bins of 1 a, a kymograph row every sample, frames every
+    15 a/U0; :func:`granviz.runs.storage.plan_storage` coarsens the last two
+    for the file budget."""
     lz = float(lz)
     n_slabs = int(round(lz / SLAB_HEIGHT))
     if abs(n_slabs * SLAB_HEIGHT - lz) > 1e-9 or n_slabs < 2:
         raise ValueError(f"Lz = {lz:g} must be a multiple of the slab height {SLAB_HEIGHT:g} a "
                          "and at least two slabs")
     return SamplingGrid(n_slabs=n_slabs, n_bins=int(round(lz / KYMO_BIN)),
-                        position_every=position_every_for(lz))
+                        position_every=POSITION_EVERY, compact_slabs=True)
 
 
-def estimate_file_bytes(lz, t_end):
-    """Approximate size of a run file, bytes (float64 rows; HDF5 overhead left out)."""
+def cost_per_sample(lz):
+    """(fastest, median) ms per sample of one run at the `auto` 5 % settings.
+
+    :data:`COST_MS_PER_SAMPLE` interpolated in log Lz - log cost (and
+    extrapolated with the nearest segment's slope).
+    """
     lz = float(lz)
-    n_samples = t_end / DT_SAMPLE
-    n = int(round(DENSITY * lz))
-    per_sample = 8 * (lz / SLAB_HEIGHT + lz / KYMO_BIN + 2) + 8 * 3 + 8
-    per_frame = 2 * 8 * 3 * n + 16
-    return int(n_samples * per_sample + t_end / position_every_for(lz) * per_frame)
+    xs = sorted(COST_MS_PER_SAMPLE)
+    out = []
+    for col in (0, 1):
+        lx = np.log(xs)
+        ly = np.log([COST_MS_PER_SAMPLE[x][col] for x in xs])
+        x = math.log(lz)
+        i = int(np.clip(np.searchsorted(lx, x) - 1, 0, len(xs) - 2))
+        slope = (ly[i + 1] - ly[i]) / (lx[i + 1] - lx[i])
+        out.append(float(math.exp(ly[i] + slope * (x - lx[i]))))
+    return tuple(out)
 
 
 def pipe_length_specs(out_dir, lengths=DEFAULT_LENGTHS, st_values=DEFAULT_ST, seeds=3,
                       overrides=None, f0_factor=4.0, t_record=None, t_skip=T_SKIP,
-                      first_seed=0, vc_guess=None):
+                      first_seed=0, vc_guess=None, budget_bytes=DEFAULT_BUDGET):
     """The runs of the study.
 
     Parameters
@@ -210,6 +314,11 @@ def pipe_length_specs(out_dir, lengths=DEFAULT_LENGTHS, st_values=DEFAULT_ST, se
         Fixed record length for every run, a/U0 (instead of f0_factor).
     t_skip : float
         Transient, a/U0.
+    vc_guess : dict, optional
+        St' -> V_c (U0) to plan every record from instead of
+        :func:`planned_vc`.
+    budget_bytes : float
+        Size a run file should stay within (:func:`granviz.runs.storage.plan_storage`).
 
     Returns
     -------
@@ -231,6 +340,8 @@ def pipe_length_specs(out_dir, lengths=DEFAULT_LENGTHS, st_values=DEFAULT_ST, se
         raise ValueError(f"t_skip must be a time >= 0, got {t_skip!r}")
     if t_record is not None and not (math.isfinite(t_record) and t_record > 0):
         raise ValueError(f"t_record must be a positive time, got {t_record!r}")
+    if not (math.isfinite(budget_bytes) and budget_bytes > 0):
+        raise ValueError(f"budget_bytes must be a positive number, got {budget_bytes!r}")
     over = dict(overrides or {})
     out_dir = os.fspath(out_dir)
     specs = []
@@ -240,14 +351,21 @@ def pipe_length_specs(out_dir, lengths=DEFAULT_LENGTHS, st_values=DEFAULT_ST, se
             if abs(n - round(n)) > 1e-9:
                 raise ValueError(f"Lz = {lz:g}: N = 0.375 Lz = {n:g} is not a whole number "
                                  "(use a multiple of 8 a)")
-            grid = pipe_grid(lz)
-            rec = record_time(lz, st, f0_factor, vc_guess) if t_record is None else \
-                2 * math.ceil(float(t_record) / DT_SAMPLE / 2) * DT_SAMPLE
+            if t_record is None:
+                rec = record_time(lz, st, f0_factor, vc_guess)
+                vc = planned_vc(lz, st)[0] if vc_guess is None else \
+                    vc_guess.get(st, min(vc_guess.values()))
+            else:
+                rec = 2 * math.ceil(float(t_record) / DT_SAMPLE / 2) * DT_SAMPLE
+                vc = math.nan
             t_end = round(float(t_skip) + rec, 6)
+            storage = plan_storage(lz, int(round(n)), t_end, DT_SAMPLE, budget_bytes,
+                                   grid=pipe_grid(lz))
             for seed in range(int(first_seed), int(first_seed) + int(seeds)):
                 params = SimParams(st=st, n=int(round(n)), box=(6.0, 2.0, lz), seed=seed, **over)
                 path = os.path.join(out_dir, f"st{_tag(st)}_lz{lz:g}_seed{seed}.h5")
-                specs.append(PipeRun(st, lz, seed, params, t_end, float(t_skip), grid, path))
+                specs.append(PipeRun(st, lz, seed, params, t_end, float(t_skip), storage.grid,
+                                     path, storage, vc))
     return specs
 
 
@@ -315,8 +433,10 @@ def analyze_pipe_run(path, t_skip=T_SKIP, max_kymo_rows=16384):
     t_skip : float
         Samples at t <= t_skip are left out, a/U0.
     max_kymo_rows : int
-        The kymograph is read every ``ceil(T / max_kymo_rows)``-th row (V_c
-        and bands; a cluster moves far less than Lz / 4 between such rows).
+        The stored kymograph rows of the record (one every
+        ``kymograph_every`` samples) are read every ``ceil(T_k /
+        max_kymo_rows)``-th row (V_c and bands; a cluster moves far less than
+        Lz / 4 between such rows).
 
     Returns
     -------
@@ -325,14 +445,15 @@ def analyze_pipe_run(path, t_skip=T_SKIP, max_kymo_rows=16384):
         ``V_c`` (U0), ``f_c_over_f0``, ``f_s_over_f0``, ``alpha``, ``knee``
         (the :class:`granviz.analysis.knee.KneeFit` keys without arrays, f_k in
         U0/a), ``log10_knee`` (U0/a), ``log10_knee_over_f0``, ``log10_knee_scaled``
-        (log10 of f_k Lz / V_c), ``bands``, ``bands_per_80a``, ``kymo_stride``,
+        (log10 of f_k Lz / V_c), ``bands``, ``bands_per_80a``, ``kymo_stride``
+        (samples between the kymograph rows used), ``kymograph_every`` (samples
+        between stored rows), ``position_every`` (samples between frames),
+        ``projected_bytes`` (the file's layout, 0 if not recorded),
         ``spectrum_f`` (U0/a), ``spectrum_S`` (log-binned), ``transient``,
         ``collisions_per_sample`` (over the record), ``capped_fraction`` (samples
         of the whole run whose steps all reached the collision sweep's event cap,
         50 N + 1000 per step), ``note``.
     """
-    import h5py
-
     from granviz.analysis.density import cluster_speed, smooth_kymograph
     from granviz.analysis.knee import fit_knee
     from granviz.analysis.spectra import fit_alpha, slab_spectrum
@@ -342,28 +463,33 @@ def analyze_pipe_run(path, t_skip=T_SKIP, max_kymo_rows=16384):
     with open_run(path) as rf:
         params, sm, dt_s = rf.params, rf.sampling, rf.dt_sample
         times = rf.sample_times
-        slab_all = rf.slab_density
+        # stored counts as they are (uint16: a quarter of float64 at Lz = 1280)
+        slab_all = rf.read_slab_density(raw=True)
         vb_all = rf.v_bar
         nc_all = rf.n_collisions
         sample_every = int(sm["sample_every"])
         n_samples = rf.n_samples
+        k_every = rf.kymograph_every
+        first = int(np.searchsorted(times, float(t_skip) + 1e-9))
+        n = n_samples - first
+        n -= n % 2
+        if n < 64:
+            raise ValueError(f"{path}: {n} samples after t_skip = {t_skip:g}; at least 64 are "
+                             "needed")
+        first = n_samples - n
+        rows = rf.kymograph_slice(first, n_samples)
+        stride = max(1, int(math.ceil((rows.stop - rows.start) / int(max_kymo_rows))))
+        kymo = rf.h5["observables/kymograph/value"][rows.start:rows.stop:stride]
     lz = float(params.box[2])
-    first = int(np.searchsorted(times, float(t_skip) + 1e-9))
-    n = n_samples - first
-    n -= n % 2
-    if n < 64:
-        raise ValueError(f"{path}: {n} samples after t_skip = {t_skip:g}; at least 64 are needed")
-    first = n_samples - n
     slab = slab_all[first:]
     vb = vb_all[first:]
-    stride = max(1, int(math.ceil(n / int(max_kymo_rows))))
-    with h5py.File(path, "r") as h5:
-        kymo = h5["observables/kymograph/value"][first:n_samples:stride]
     n_bins = int(sm["n_bins"])
     dz = lz / n_bins
     slab_h = lz / int(sm["n_slabs"])
     v_bar = float(np.mean(vb))
-    v_c = float(cluster_speed(smooth_kymograph(kymo, dz, slab_h), dz, dt_s * stride))
+    kymo_dt = dt_s * k_every * stride
+    v_c = (float(cluster_speed(smooth_kymograph(kymo, dz, slab_h), dz, kymo_dt))
+           if len(kymo) >= 2 else math.nan)
     f0 = 1.0 / (n * dt_s)
     f_over_f0, S = slab_spectrum(slab, dt_s, n_last=n)
     f = f_over_f0 * f0
@@ -407,7 +533,10 @@ def analyze_pipe_run(path, t_skip=T_SKIP, max_kymo_rows=16384):
             "log10_knee_scaled": (lk + math.log10(lz / v_c)) if v_c > 0 else math.nan,
             "knee_a_lo": knee.get("a_lo", math.nan), "knee_a_hi": knee.get("a_hi", math.nan),
             "knee_at_edge": bool(knee.get("at_edge", False)),
-            "bands": bands, "bands_per_80a": bands * 80.0 / lz, "kymo_stride": stride,
+            "bands": bands, "bands_per_80a": bands * 80.0 / lz,
+            "kymo_stride": int(k_every * stride), "kymograph_every": int(k_every),
+            "position_every": int(sm["position_every"]),
+            "projected_bytes": int(sm.get("projected_bytes", 0)),
             "spectrum_f": sf, "spectrum_S": sS, "transient": tr, "t_skip": float(t_skip),
             "collisions_per_sample": float(dnc[first - 1:].mean()) if dnc.size else math.nan,
             "capped_fraction": capped,
@@ -529,11 +658,11 @@ def pipe_length_markdown(summary):
     """The study as Markdown: settings, the cells, the verdict per St', its meaning."""
     s = summary.get("settings", {})
     lines = ["# Pipe length and the low-frequency knee", "",
-             f"N = {DENSITY} Lz spheres in 6 x 2 x Lz; slabs of {SLAB_HEIGHT:g} a, kymograph "
+             (f"N = {DENSITY} Lz spheres in 6 x 2 x Lz; slabs of {SLAB_HEIGHT:g} a, kymograph "
              f"bins of {KYMO_BIN:g} a; hydro settings: {s.get('hydro_label', '?')}; "
              f"{s.get('seeds', '?')} seed(s); transient {s.get('t_skip', '?')} a/U0 left out; "
              f"record planned for f0 <= f_c / {s.get('f0_factor', '?')}. Mean ± standard error "
-             "over seeds (the knee: of log10 f_k over seeds).", ""]
+             "over seeds (the knee: of log10 f_k over seeds)."), ""]
     if s.get("accuracy_note"):
         lines += [s["accuracy_note"], ""]
     cols = ["St'", "Lz", "N", "seeds", "record (a/U0)", "V-bar", "V_c", "f_c/f0", "f_s/f0",
@@ -558,6 +687,25 @@ def pipe_length_markdown(summary):
             f"{_fmt(c['knee_a_lo'], '.2f')} / {_fmt(c['knee_a_hi'], '.2f')}",
             "-" if c.get("wall_time_s") is None else f"{c['wall_time_s']:.0f}",
             f"{c.get('file_bytes', 0) / 1e6:.0f}", _fmt(c["capped_fraction"], ".2f")]) + " |")
+    storage = s.get("storage")
+    if storage:
+        lines += ["", (f"## Record and storage plan (file budget "
+                  f"{s.get('budget_bytes', math.nan) / 1e9:g} GB)"), "",
+                  ("Slab counts at every sample; the kymograph and the frames as often as the "
+                  "budget allows (`granviz.runs.storage.plan_storage`); the same numbers are "
+                  "in each run file's `/parameters/sampling` attributes."), "",
+                  ("| St' | Lz | V_c planned | f_c/f0 planned | record (a/U0) | slabs | "
+                  "kymograph every (a/U0) | frames every (a/U0) | projected MB | fits |"),
+                  "|" + "---|" * 10]
+        for r in storage.values():
+            vc = r["vc_planned"]
+            ok = vc is not None and math.isfinite(vc)
+            lines.append("| " + " | ".join([
+                _tag(r["st"]), f"{r['lz']:g}", f"{vc:.4f}" if ok else "-",
+                f"{r['f_c_over_f0_planned']:.2f}" if ok else "-", f"{r['t_record']:.0f}",
+                r["slab_dtype"], f"{r['kymograph_dt']:g}" if r["fits"] else "-",
+                f"{r['position_dt']:g}" if r["fits"] else "-",
+                f"{r['projected_bytes'] / 1e6:.0f}", "yes" if r["fits"] else "no"]) + " |")
     lines += ["", "## Verdict", ""]
     for st, v in summary["verdicts"].items():
         lines.append(f"- St' = {st}: **{v['verdict']}** ({v['reason']}).")
@@ -632,7 +780,6 @@ def knee_figure(summary):
 
 def kymograph_figure(path, t_window=None):
     """Kymograph (density over z and t) of one run file: the last ``t_window`` a/U0."""
-    import h5py
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -640,20 +787,20 @@ def kymograph_figure(path, t_window=None):
     from granviz.runs.runfile import open_run
 
     with open_run(path) as rf:
-        params, n_samples, dt_s = rf.params, rf.n_samples, rf.dt_sample
-    lz = float(params.box[2])
-    t_window = 3.0 * lz / 0.1 if t_window is None else float(t_window)
-    rows = min(n_samples, int(t_window / dt_s))
-    stride = max(1, rows // 1500)
-    with h5py.File(path, "r") as h5:
-        k = h5["observables/kymograph/value"][n_samples - rows:n_samples:stride]
+        params, dt_k = rf.params, rf.kymograph_dt
+        n_rows = rf.n_kymograph_rows
+        lz = float(params.box[2])
+        t_window = 3.0 * lz / 0.1 if t_window is None else float(t_window)
+        rows = max(1, min(n_rows, int(t_window / dt_k)))
+        stride = max(1, rows // 1500)
+        k = rf.h5["observables/kymograph/value"][n_rows - rows:n_rows:stride]
+        t0 = float(rf.kymograph_times[n_rows - rows])
     k = smooth_kymograph(k, lz / k.shape[1], SLAB_HEIGHT)
     fig = Figure(figsize=(10, 4), dpi=110, layout="constrained")
     FigureCanvasAgg(fig)
     ax = fig.subplots()
-    t0 = (n_samples - rows) * dt_s
     im = ax.imshow(k.T, origin="lower", aspect="auto", cmap="magma",
-                   extent=[t0, t0 + rows * dt_s, 0, lz])
+                   extent=[t0, t0 + rows * dt_k, 0, lz])
     ax.set_xlabel("t (a/U0)")
     ax.set_ylabel("z (a)")
     ax.set_title(f"kymograph, Lz = {lz:g}, N = {params.n}, St' = {params.st:g} "
@@ -677,10 +824,126 @@ def _finish_summary(runs, specs, lengths, st_values, seeds, f0_factor, t_skip, t
         "hydro_label": hydro_label or f"{p0.hydro} r_lub={p0.r_lub:g} every={p0.hydro_every} "
                                       f"dt={p0.dt:g}",
         "accuracy_note": accuracy_note,
-        "position_every": {f"{s.lz:g}": s.grid.position_every for s in specs},
+        "position_every": {_cell_key(s): s.grid.position_every for s in specs},
         "t_end": {s.key: s.t_end for s in specs},
+        "budget_bytes": specs[0].storage.budget_bytes,
+        "storage": {_cell_key(s): _storage_row(s) for s in specs},
         "wall_time_s": _time.perf_counter() - wall0, "z": float(z)}
     return summary
+
+
+def _cell_key(spec):
+    return f"st{_tag(spec.st)}_lz{spec.lz:g}"
+
+
+def _storage_row(spec):
+    """The record and storage plan of one (St', Lz) as plain numbers."""
+    st = spec.storage
+    return {"st": spec.st, "lz": spec.lz, "n": int(spec.params.n), "t_end": spec.t_end,
+            "t_record": round(spec.t_end - spec.t_skip, 6), "vc_planned": spec.vc_planned,
+            "f_c_over_f0_planned": (spec.vc_planned / spec.lz * (spec.t_end - spec.t_skip))
+            if math.isfinite(spec.vc_planned) else math.nan,
+            **st.to_dict()}
+
+
+def pipe_length_plan(out_dir, lengths=DEFAULT_LENGTHS, st_values=DEFAULT_ST, seeds=3,
+                     overrides=None, f0_factor=4.0, t_record=None, t_skip=T_SKIP,
+                     budget_bytes=DEFAULT_BUDGET, n_workers=2, vc_guess=None):
+    """The study's runs, record lengths, storage and estimated cost; nothing is run.
+
+    Parameters are those of :func:`run_pipe_length`.
+
+    Returns
+    -------
+    dict
+        ``rows`` (one per St' and Lz: :func:`_storage_row` plus ``vc_rule``,
+        ``seeds``, ``ms_per_sample`` (fastest, median; :func:`cost_per_sample`),
+        ``wall_s_per_run`` (the same two)), ``settings``, ``total_core_s``
+        (fastest, median), ``wall_s`` on ``n_workers`` (longest runs first onto
+        the least loaded worker; fastest, median), ``refused`` (keys whose file
+        would exceed the budget; left out of the totals).
+    """
+    specs = pipe_length_specs(out_dir, lengths, st_values, seeds, overrides, f0_factor,
+                              t_record, t_skip, vc_guess=vc_guess, budget_bytes=budget_bytes)
+    rows, seen = [], set()
+    for s in specs:
+        key = _cell_key(s)
+        if key in seen:
+            continue
+        seen.add(key)
+        r = _storage_row(s)
+        r["key"] = key
+        r["seeds"] = int(seeds)
+        r["vc_rule"] = ("fixed record (--t-record)" if t_record is not None else
+                        "given V_c" if vc_guess is not None else planned_vc(s.lz, s.st)[1])
+        cost = cost_per_sample(s.lz)
+        r["ms_per_sample"] = list(cost)
+        r["wall_s_per_run"] = [c * 1e-3 * (r["n_samples"] - 1) for c in cost]
+        rows.append(r)
+    walls = []
+    runnable = [r for r in rows if r["fits"]]
+    for col in (0, 1):
+        load = [0.0] * max(1, int(n_workers))
+        jobs = sorted((r["wall_s_per_run"][col] for r in runnable for _ in range(r["seeds"])),
+                      reverse=True)
+        for j in jobs:
+            load[int(np.argmin(load))] += j
+        walls.append(max(load))
+    p0 = specs[0].params
+    return {"schema": "granviz.pipe_length_plan", "schema_version": 1, "rows": rows,
+            "refused": [r["key"] for r in rows if not r["fits"]],
+            "total_core_s": [sum(r["wall_s_per_run"][c] * r["seeds"] for r in runnable)
+                             for c in (0, 1)],
+            "wall_s": walls, "n_workers": int(n_workers),
+            "settings": {"lengths": [float(v) for v in lengths],
+                         "st_values": [float(v) for v in st_values], "seeds": int(seeds),
+                         "f0_factor": float(f0_factor), "t_record": t_record,
+                         "t_skip": float(t_skip), "budget_bytes": float(budget_bytes),
+                         "hydro": p0.hydro, "dt": p0.dt, "r_lub": p0.r_lub,
+                         "hydro_every": p0.hydro_every}}
+
+
+def _hours(s):
+    return f"{s / 3600:.2f} h" if s >= 360 else f"{s / 60:.1f} min" if s >= 60 else f"{s:.0f} s"
+
+
+def plan_markdown(plan):
+    """The plan of :func:`pipe_length_plan` as Markdown (printed by ``--plan``)."""
+    st = plan["settings"]
+    lines = ["# Pipe-length study: plan (nothing run)", "",
+             (f"Record: f0 <= f_c / {st['f0_factor']:g} with f_c = V_c / Lz from a conservative "
+             "V_c per Lz (the slowest seed measured at the longest measured length up to Lz, "
+             "lowered for longer pipes by the steepest power law in Lz measured at that St'; "
+             f"see `planned_vc`), after a transient of {st['t_skip']:g} a/U0. "
+             f"File budget {st['budget_bytes'] / 1e9:g} GB: slab counts (4 a) at every sample "
+             "of 0.3 a/U0; the kymograph (1 a bins, float64) and the frames (positions and "
+             "velocities) as often as the budget allows (`granviz.runs.storage.plan_storage`). "
+             "Wall time from measured costs per sample at the `auto` 5 % settings "
+             "(fastest / median of 3 under load; jams not included)."), "",
+             ("| St' | Lz | N | V_c planned | rule | record (a/U0) | run (a/U0) | samples | "
+             "slabs | kymograph every (a/U0) | frames every (a/U0) | projected MB | fits | "
+             "ms / sample | wall / run |"),
+             "|" + "---|" * 15]
+    for r in plan["rows"]:
+        vc = "-" if not math.isfinite(r["vc_planned"]) else f"{r['vc_planned']:.4f}"
+        lines.append("| " + " | ".join([
+            _tag(r["st"]), f"{r['lz']:g}", str(r["n"]), vc, r["vc_rule"],
+            f"{r['t_record']:.0f}", f"{r['t_end']:.0f}", str(r["n_samples"]), r["slab_dtype"],
+            f"{r['kymograph_dt']:g}" if r["fits"] else "-",
+            f"{r['position_dt']:g}" if r["fits"] else "-",
+            f"{r['projected_bytes'] / 1e6:.0f}", "yes" if r["fits"] else "**no**",
+            f"{r['ms_per_sample'][0]:.3g} / {r['ms_per_sample'][1]:.3g}",
+            f"{_hours(r['wall_s_per_run'][0])} / {_hours(r['wall_s_per_run'][1])}"]) + " |")
+    lines += ["", (f"{st['seeds']} seed(s) per row; runs within the budget: total "
+              f"{_hours(plan['total_core_s'][0])} / "
+              f"{_hours(plan['total_core_s'][1])} of one core; on {plan['n_workers']} workers "
+              f"about {_hours(plan['wall_s'][0])} / {_hours(plan['wall_s'][1])} "
+              "(fastest / median cost).")]
+    if plan["refused"]:
+        lines += ["", "Over the budget, refused by a run: " + ", ".join(plan["refused"])
+                  + " (the slab series alone, or with the coarsest kymograph and frames, "
+                  "exceeds it)."]
+    return "\n".join(lines) + "\n"
 
 
 def write_outputs(out_dir, summary):
@@ -715,7 +978,7 @@ def write_outputs(out_dir, summary):
 
 def report_finished(out_dir, lengths=DEFAULT_LENGTHS, st_values=DEFAULT_ST, seeds=3,
                     overrides=None, hydro_label=None, accuracy_note=None, f0_factor=4.0,
-                    t_record=None, t_skip=T_SKIP, z=2.0):
+                    t_record=None, t_skip=T_SKIP, z=2.0, budget_bytes=DEFAULT_BUDGET):
     """Analyse the finished run files of the study in ``out_dir`` (no simulation).
 
     The runs of :func:`pipe_length_specs` whose complete file is present and
@@ -729,7 +992,7 @@ def report_finished(out_dir, lengths=DEFAULT_LENGTHS, st_values=DEFAULT_ST, seed
     """
     wall0 = _time.perf_counter()
     specs = pipe_length_specs(out_dir, lengths, st_values, seeds, overrides, f0_factor,
-                              t_record, t_skip)
+                              t_record, t_skip, budget_bytes=budget_bytes)
     runs = []
     for s in specs:
         st = file_state(s.path) if os.path.exists(s.path) else None
@@ -749,7 +1012,7 @@ def report_finished(out_dir, lengths=DEFAULT_LENGTHS, st_values=DEFAULT_ST, seed
 def run_pipe_length(out_dir, lengths=DEFAULT_LENGTHS, st_values=DEFAULT_ST, seeds=3,
                     overrides=None, hydro_label=None, accuracy_note=None, f0_factor=4.0,
                     t_record=None, t_skip=T_SKIP, scheduler=None, n_workers=2, retries=3,
-                    progress=True, z=2.0, on_submit=None):
+                    progress=True, z=2.0, on_submit=None, budget_bytes=DEFAULT_BUDGET):
     """Run the study on Dask and write ``pipe_length.json``/``.md`` and the figures.
 
     Parameters
@@ -771,6 +1034,9 @@ def run_pipe_length(out_dir, lengths=DEFAULT_LENGTHS, st_values=DEFAULT_ST, seed
         Standard errors that count as consistent (:func:`granviz.analysis.knee.knee_verdict`).
     on_submit : callable, optional
         ``on_submit(client, futures)`` after submission (tests).
+    budget_bytes : float
+        Size each run file should stay within; a (St', Lz) whose plan does not
+        fit is a ValueError before anything runs.
 
     Returns
     -------
@@ -780,7 +1046,15 @@ def run_pipe_length(out_dir, lengths=DEFAULT_LENGTHS, st_values=DEFAULT_ST, seed
     if isinstance(retries, bool) or not isinstance(retries, (int, np.integer)) or retries < 0:
         raise ValueError(f"retries must be an integer >= 0, got {retries!r}")
     specs = pipe_length_specs(out_dir, lengths, st_values, seeds, overrides, f0_factor,
-                              t_record, t_skip)
+                              t_record, t_skip, budget_bytes=budget_bytes)
+    over = sorted({_cell_key(s): s.storage for s in specs if not s.storage.fits}.items())
+    if over:
+        key, st = over[0]
+        raise ValueError(
+            f"{len(over)} (St', Lz) over the file budget of {st.budget_bytes / 1e9:g} GB, e.g. "
+            f"{key}: {st.projected_bytes / 1e9:.2f} GB projected (slab series "
+            f"{st.samples_bytes / 1e9:.2f} GB); raise --budget, shorten the record or "
+            "leave the length out (see --plan)")
     out_dir = os.fspath(out_dir)
     os.makedirs(out_dir, exist_ok=True)
     wall0 = _time.perf_counter()

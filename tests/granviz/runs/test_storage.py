@@ -190,7 +190,8 @@ def test_old_files_without_the_storage_attributes_still_load(tmp_path):
 
 
 def test_analyses_read_a_strided_file(tmp_path):
-    """Table II's analysis, the cluster measures and ``granviz analyze`` on a file with a kymograph row every 4 samples and frames every
+    """Table II's analysis, the cluster measures, ``granviz analyze`` and the study's
+    run analysis on a file with a kymograph row every 4 samples and frames every
     6 a/U0, against the same run stored in full: the slab spectra and alpha are
     bitwise the same; V_c from the strided kymograph within 2 % (measured 0.3 %
     here; on the pipe-length study's files at Lz = 80 ... 640, V_c moved by at
@@ -198,6 +199,7 @@ def test_analyses_read_a_strided_file(tmp_path):
     from granviz.cli.analyze import analyze_file
     from granviz.paper.table2 import analyze_run
     from granviz.runs.measures import measure_run
+    from granviz.studies.pipe_length import analyze_pipe_run
 
     params = SimParams.preset("b", dt=0.3, r_lub=5.0, hydro_every=4, seed=1)
     full, strided = tmp_path / "full.h5", tmp_path / "strided.h5"
@@ -218,3 +220,7 @@ def test_analyses_read_a_strided_file(tmp_path):
     assert math.isfinite(mb["cluster_lifetime"]) and math.isfinite(mb["pattern_persistence"])
     fa, fb = analyze_file(str(full), None), analyze_file(str(strided), None)
     assert fb["alpha"] == fa["alpha"] and fb["V_c"] == pytest.approx(fa["V_c"], rel=0.02)
+    pa, pb = analyze_pipe_run(full, t_skip=300.0), analyze_pipe_run(strided, t_skip=300.0)
+    assert pb["kymo_stride"] == 4 and pb["kymograph_every"] == 4
+    assert pb["V_c"] == pytest.approx(pa["V_c"], rel=0.02)
+    assert pb["log10_knee"] == pa["log10_knee"] and pb["alpha"] == pa["alpha"]

@@ -7,6 +7,7 @@ Tiny pipes: Lz = 40 and 48 (N = 15, 18), rpy at dt = 0.3, records of 60 a/U0
 """
 
 import hashlib
+import itertools
 import json
 import math
 import os
@@ -19,11 +20,14 @@ from granviz import cli
 from granviz.runs.runfile import RunFile
 from granviz.studies.pipe_length import (
     DENSITY,
+    cost_per_sample,
     count_bands,
+    fft_size,
     pipe_grid,
     pipe_length_markdown,
+    pipe_length_plan,
     pipe_length_specs,
-    position_every_for,
+    planned_vc,
     record_time,
     summarize_pipe_length,
 )
@@ -45,15 +49,63 @@ def test_plan_slabs_bins_stride_and_record(tmp_path):
     s = by[(10.0, 640.0, 2)]
     assert s.params.n == 240 and tuple(s.params.box) == (6.0, 2.0, 640.0)
     assert s.grid.n_slabs == 160 and s.grid.n_bins == 640  # 4 a slabs, 1 a bins
-    assert s.grid.position_every == 15.0 * 8 == position_every_for(640)
-    assert by[(10.0, 80.0, 0)].grid.position_every == 15.0
-    # f0 <= f_c / 4 with the planned V_c (0.089 at St' = 10): T_rec >= 4 Lz / V_c
+    assert s.grid.compact_slabs and s.storage.slab_dtype == "uint8"
+    assert s.storage.fits and s.storage.projected_bytes <= 1e9
+    assert s.grid.budget_bytes == 1e9 and s.grid.position_every == 15.0
+    # the kymograph at every sample would not fit: every 2nd sample does
+    assert s.grid.kymograph_every == pytest.approx(0.6)
+    # the paper's cell keeps every row, frames every 15 a/U0 (the reproduce runs')
+    s80 = by[(10.0, 80.0, 0)]
+    assert s80.grid.kymograph_every is None and s80.grid.position_every == 15.0
+    # f0 <= f_c / 4 with the planned V_c: T_rec >= 4 Lz / V_c
     rec = s.t_end - s.t_skip
-    assert rec >= 4 * 640 / 0.089 and rec < 4 * 640 / 0.089 + 0.61
-    assert record_time(640, 100.0) == pytest.approx(4 * 640 / 0.211, abs=0.61)
-    assert round(rec / 0.3) % 2 == 0
+    assert rec >= 4 * 640 / s.vc_planned and rec < 1.01 * 4 * 640 / s.vc_planned
+    assert fft_size(round(rec / 0.3)) == round(rec / 0.3)  # even, no prime factor > 5
+    # 4 x 640 / 0.211 / 0.3 = 40442.3 samples: the next even 5-smooth number, 40500
+    assert record_time(640, 100.0, vc_guess={100.0: 0.211}) == pytest.approx(40500 * 0.3)
+    assert [fft_size(n) for n in (1, 7, 13, 40443, 900926)] == [2, 8, 16, 40500, 911250]
     assert s.path.endswith("st10_lz640_seed2.h5")
     assert s.params.n == DENSITY * 640
+
+
+def test_planned_vc_follows_the_measured_coarsening_conservatively():
+    # measured (assets/pipe_length.json): St' = 10 seeds at Lz = 80: 0.106, 0.115,
+    # 0.0782 (mean 0.0998); at 160: 0.0652, 0.0669 (mean 0.0661); St' = 100 at 320:
+    # slowest 0.1041, means 0.2383, 0.1374, 0.1066 at 80, 160, 320
+    assert planned_vc(80, 10)[0] == 0.0782 and planned_vc(40, 10)[0] == 0.0782
+    assert planned_vc(160, 10)[0] == 0.0652
+    b10 = math.log(0.0998 / 0.0661) / math.log(2.0)  # the one measured slope, 0.59
+    assert planned_vc(640, 10)[0] == pytest.approx(0.0652 * 4.0 ** -b10, rel=1e-12)
+    b100 = math.log(0.2383 / 0.1374) / math.log(2.0)  # the steeper of 0.79 and 0.37
+    assert planned_vc(1280, 100)[0] == pytest.approx(0.1041 * 4.0 ** -b100, rel=1e-12)
+    assert "x (Lz / 320)^-0.79" in planned_vc(1280, 100)[1]
+    # an St' not measured takes the smaller plan
+    assert planned_vc(320, 30)[0] == min(planned_vc(320, 10)[0], planned_vc(320, 100)[0])
+    # conservative: below every measured seed mean, and falling with Lz
+    for st, lz, mean in ((10, 80, 0.0998), (10, 160, 0.0661), (100, 320, 0.1066)):
+        assert planned_vc(lz, st)[0] < mean
+    v = [planned_vc(lz, 100)[0] for lz in (80, 160, 320, 640, 1280)]
+    assert all(a > b for a, b in itertools.pairwise(v))
+
+
+def test_plan_of_the_whole_study_fits_the_budget_up_to_1280(tmp_path):
+    plan = pipe_length_plan(tmp_path, lengths=[80, 160, 320, 640, 1280, 2560], seeds=3)
+    rows = {(r["st"], r["lz"]): r for r in plan["rows"]}
+    assert len(rows) == 12
+    for (st, lz), r in rows.items():
+        # f0 <= f_c / 4 for the planned V_c
+        assert r["f_c_over_f0_planned"] >= 4.0 - 1e-9
+        assert r["fits"] == (lz < 2560)
+        if r["fits"]:
+            assert r["projected_bytes"] <= 1e9 and r["slab_dtype"] in ("uint8", "uint16")
+    assert rows[(10.0, 1280.0)]["kymograph_every"] > 1
+    assert sorted(plan["refused"]) == ["st100_lz2560", "st10_lz2560"]
+    # the wall time is the measured cost per sample times the samples
+    r = rows[(100.0, 640.0)]
+    assert r["wall_s_per_run"][0] == pytest.approx(cost_per_sample(640)[0] * 1e-3
+                                                   * (r["n_samples"] - 1))
+    assert cost_per_sample(640) == pytest.approx((4.5, 6.3))  # assets/pipe_length.md
+    assert plan["wall_s"][0] <= plan["total_core_s"][0] <= 2 * plan["wall_s"][0] + 1e-6
 
 
 def test_plan_bad_input(tmp_path):
@@ -195,3 +247,23 @@ def test_command_bad_input(tmp_path, capsys):
     assert "N = 0.375 Lz" in err and len(err.strip().splitlines()) == 1
     assert cli.main(["study", "pipe-length", "--out", str(tmp_path), "--dt", "0.3"]) == 2
     assert "--hydro" in capsys.readouterr().err
+
+
+def test_plan_command_prints_the_runs_and_runs_nothing(tmp_path, capsys):
+    out = tmp_path / "plan"
+    assert cli.main(["study", "pipe-length", "--out", str(out), "--plan", "--lengths", "80",
+                     "1280", "2560", "--st", "100", "--hydro", "rpy"]) == 0
+    printed = capsys.readouterr().out
+    assert "| 100 | 1280 | 480 |" in printed and "**no**" in printed
+    assert "refused by a run: st100_lz2560" in printed
+    plan = json.loads((out / "pipe_length_plan.json").read_text())
+    assert [r["lz"] for r in plan["rows"]] == [80.0, 1280.0, 2560.0]
+    assert (out / "pipe_length_plan.md").read_text().startswith("# Pipe-length study: plan")
+    assert not [p for p in os.listdir(out) if ".h5" in p]
+    # a run over the budget is refused before anything starts, in one line
+    assert cli.main(["study", "pipe-length", "--out", str(out), "--lengths", "2560", "--st",
+                     "100", "--hydro", "rpy", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "over the file budget of 1 GB" in err and "st100_lz2560" in err
+    assert len(err.strip().splitlines()) == 1
+    assert not [p for p in os.listdir(out) if ".h5" in p]
