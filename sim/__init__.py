@@ -11,18 +11,27 @@ Modules, one idea each: ``params`` (validated parameters), ``cell``
 lubrication assembly, Brady & Bossis 1988), ``linalg`` (Cholesky solves),
 ``hydro`` (terminal velocities), ``pipe`` (the O(N) path of long narrow
 pipes), ``integrate`` (exact relaxation update),
-``collisions`` (event-driven contacts, cell list along z), ``placement`` (initial
-state), ``simulation`` (the loop).
+``collisions`` (event-driven contacts, cell list along z), ``overlap`` (the
+paper's own stepping: overlap allowed, velocity-only impulses), ``placement``
+(initial state), ``simulation`` (the loop).
 """
 
 import importlib
 
-from .params import HYDRO_LEVELS, PRESETS, SimParams
+from .params import CONTACT_MODES, HYDRO_LEVELS, PRESETS, SimParams
 
-__all__ = ["HYDRO_LEVELS", "PRESETS", "SimParams", "Simulation", "SampleBatch", "hydro"]
+__all__ = [
+    "CONTACT_MODES",
+    "HYDRO_LEVELS",
+    "PRESETS",
+    "SampleBatch",
+    "SimParams",
+    "Simulation",
+    "hydro",
+]
 
 _SUBMODULES = {"hydro", "ewald", "mobility", "lubrication", "resistance", "linalg",
-               "integrate", "collisions", "placement", "cell", "simulation", "pipe"}
+               "integrate", "collisions", "overlap", "placement", "cell", "simulation", "pipe"}
 
 
 def __getattr__(name):

@@ -536,7 +536,9 @@ def lub_correction(s, gap_min):
     Brady & Bossis (1988): R2B_exact - R2B_inf with R2B_exact from Jeffrey &
     Onishi (1984) (:func:`two_sphere_resistance`) and R2B_inf the inverse RPY
     pair mobility (:func:`rpy_inverse_scalars`), evaluated at the gap
-    xi = max(s - 2, gap_min), so never at contact. For xi >= XI_JOIN it adds
+    xi = max(s - 2, gap_min), so never at contact; an overlapping pair (s < 2,
+    which ``contact="paper"`` allows) is evaluated as touching, at the floor.
+    For xi >= XI_JOIN it adds
     the analytic singular terms (1/xi, ln(1/xi), xi ln(1/xi)) to a cubic
     table of the smooth remainder in ln(xi) (error < 1e-8 against the exact
     function); below, it uses the near-contact forms.

@@ -11,6 +11,10 @@ from dataclasses import dataclass, fields, replace
 
 HYDRO_LEVELS = ("none", "rpy", "sd")
 RESTITUTION_RULES = ("elastic", "wet")
+CONTACT_MODES = ("exact", "paper")
+#: Lubrication gap floor of each contact mode when ``gap_min`` is not given,
+#: units of a ("paper": the author's max(r, 2.0000000001), sim.overlap.PAPER_GAP).
+DEFAULT_GAP_MIN = {"exact": 1e-6, "paper": 1e-10}
 
 #: Paper runs of Ichiki (1995), Table I: (St', N). All in a 6 x 2 x 80 cell.
 PRESETS = {
@@ -80,9 +84,12 @@ class SimParams:
     hydro_move : float
         If > 0, also recompute them as soon as any sphere has moved more
         than this distance (units of a) since the last update; 0 is off.
-    gap_min : float
+    gap_min : float, optional
         Smallest surface gap (units of a) at which lubrication is
-        evaluated; closer pairs use this gap. Never evaluate at gap 0.
+        evaluated; closer (and, with ``contact="paper"``, overlapping)
+        pairs use this gap. Never evaluate at gap 0. Default (None): the
+        contact mode's, 1e-6 for "exact", 1e-10 for "paper"
+        (:data:`DEFAULT_GAP_MIN`); the field then holds that number.
     hydro_method : {"auto", "dense", "pipe"}
         Dense matrices, the O(N) pipe path (:mod:`sim.pipe`), or whichever
         is measured faster for this cell and N (:func:`sim.hydro.choose_method`).
@@ -100,6 +107,14 @@ class SimParams:
         spheres the resting projection (projected Gauss-Seidel) does not yet
         converge, and resting pairs it leaves approaching chatter into the
         event cap; 0.01 holds pairs and small clusters (tested).
+    contact : {"exact", "paper"}
+        How contacts are stepped. "exact" (default): the event-driven
+        sweep of :mod:`sim.collisions`, no overlap ever. "paper": the
+        stepping of the author's own code (:mod:`sim.overlap`): at St' = 0
+        forward Euler with no contact handling, at St' > 0 the exact
+        relaxation then velocity-only impulses on overlapping approaching
+        pairs; overlap is allowed and its depth recorded. ``rest_speed``
+        has no effect there.
     """
 
     st: float = 10.0
@@ -114,10 +129,11 @@ class SimParams:
     table_spacing: float = 0.1
     hydro_every: int = 1
     hydro_move: float = 0.0
-    gap_min: float = 1e-6
+    gap_min: float = None
     hydro_method: str = "auto"
     restitution: str = "elastic"
     rest_speed: float = 0.0
+    contact: str = "exact"
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen)
@@ -176,7 +192,11 @@ class SimParams:
         if mv < 0:
             raise ValueError(f"SimParams.hydro_move must be >= 0 (0 is off), got {self.hydro_move!r}")
         set_("hydro_move", mv)
-        g = _real("gap_min", self.gap_min)
+        if not isinstance(self.contact, str) or self.contact not in CONTACT_MODES:
+            raise ValueError(f"SimParams.contact must be one of {CONTACT_MODES}, "
+                             f"got {self.contact!r}")
+        g = _real("gap_min", DEFAULT_GAP_MIN[self.contact] if self.gap_min is None
+                  else self.gap_min)
         if not 1e-12 <= g < 1.0:
             raise ValueError(f"SimParams.gap_min must lie in [1e-12, 1) (below 1e-12 the "
                              f"resistance is singular to double precision), got {self.gap_min!r}")

@@ -12,7 +12,10 @@ in the x-z plane (the README's "The model"). One step of length dt:
    (:mod:`sim.integrate`) while an event-driven sweep resolves contacts
    at the moment they happen (:mod:`sim.collisions`): elastic or wet
    (``restitution``), and at finite St' > 0 pairs pressed together come
-   to rest (``rest_speed``);
+   to rest (``rest_speed``); with ``contact="paper"`` instead the paper's
+   stepping (:mod:`sim.overlap`): the same relaxation over the whole step
+   (forward Euler at St' = 0), then at St' > 0 velocity-only impulses on
+   overlapping approaching pairs; overlaps stay and their depth is recorded;
 3. the step counter advances, time = step_count * dt.
 
 St' may be changed between steps (``sim.st = value``) without a restart.
@@ -30,6 +33,7 @@ from .cell import max_displacement
 from .collisions import advance_contacts, min_gap
 from .hydro import HydroModel
 from .linalg import HydroError, check_info
+from .overlap import N_OVERLAP_BINS, advance_paper, overlap_median
 from .params import SimParams
 from .placement import find_overlap, random_placement, wall_positions
 from .stepper import (
@@ -91,8 +95,13 @@ class Simulation:
     n_repairs : int
         Overlaps pushed apart by the end-of-step safety check (0 normally).
     max_overlap : float
-        Deepest overlap (units of a) seen at the end of a step by the
-        overlap check, before it pushes spheres apart.
+        Deepest overlap (units of a) seen at the end of a step: by the
+        overlap check, before it pushes spheres apart (``contact="exact"``),
+        or at every step end (``contact="paper"``, where overlaps stay).
+    overlap_counts : (sim.overlap.N_OVERLAP_BINS,) int64 array
+        ``contact="paper"``: histogram of the depth of every overlapping
+        pair image at every step end so far, on the bins
+        :data:`sim.overlap.OVERLAP_EDGES` (a); zeros with "exact".
     n_event_cap_hits : int
         Steps that reached the cap on contact events (50 N + 1000 per step)
         and finished their motion without events (then the overlap check
@@ -174,6 +183,8 @@ class Simulation:
             self._kernel_args = (code, tab, hx, hz, tlx, float(self._box[1]), tlz, sxx, szz,
                                  float(h.r_lub), float(h.gap_min))
         n_all = params.n + len(self._wall)
+        self.overlap_counts = np.zeros(N_OVERLAP_BINS, dtype=np.int64)
+        self._contact_args = (params.contact == "paper", self.overlap_counts)
         # resting pairs: at most 6 mobile and 2 wall contacts per sphere
         self._rest = np.zeros((4 * params.n + 16, 2), dtype=np.int64)
         self._rest_args = (float(params.rest_speed), params.restitution == "wet", self._rest)
@@ -264,6 +275,15 @@ class Simulation:
         return float(max_displacement(self._xz, self._xz_vt, self._box[0], self._box[2]))
 
     @property
+    def overlap_median(self):
+        """Median depth (a) of the overlapping pair-steps so far, from :attr:`overlap_counts`.
+
+        Within a factor 1.12 (a bin) of the exact median; 0 without overlap
+        (:func:`sim.overlap.overlap_median`).
+        """
+        return overlap_median(self.overlap_counts)
+
+    @property
     def n_resting(self):
         """Pairs resting now (held in contact, see :mod:`sim.collisions`)."""
         return self._n_rest
@@ -302,7 +322,7 @@ class Simulation:
             run_steps(n, self._xz, self._v, self._vt, self._xz_vt, self._wall, *self._work,
                       *self._kernel_args, self._st, p.dt, self.max_events,
                       self.check_overlaps, self.step_count, p.hydro_every, p.hydro_move,
-                      *self._rest_args, out)
+                      *self._rest_args, *self._contact_args, out)
         finally:
             self._account(out)
         self._raise_kernel_error(out)
@@ -387,7 +407,8 @@ class Simulation:
                     run_sampled(n_samples, every, self._xz, self._v, self._vt, self._xz_vt,
                                 self._wall, *self._work, *self._kernel_args, self._st, p.dt,
                                 self.max_events, self.check_overlaps, self.step_count,
-                                p.hydro_every, p.hydro_move, *self._rest_args, xz, v, ev, out)
+                                p.hydro_every, p.hydro_move, *self._rest_args,
+                                *self._contact_args, xz, v, ev, out)
                 finally:
                     self._account(out)
                     k = int(out[6])
@@ -429,6 +450,14 @@ class Simulation:
                 self._vt_step = self.step_count
                 self._xz_vt[:] = self._xz
             t0 = time.perf_counter()
+            if self._contact_args[0]:
+                ev, _, depth = advance_paper(self._xz, self._v, self._vt, self._wall, lx, lz,
+                                             self._st, p.dt, wet, self.overlap_counts)
+                self.max_overlap = max(self.max_overlap, depth)
+                tm["collisions"] += time.perf_counter() - t0
+                self.n_collisions += ev
+                self.step_count += 1
+                continue
             stats[:] = 0.0
             ev, rep, depth, self._n_rest = advance_contacts(
                 self._xz, self._v, self._vt, self._wall, lx, lz, self._st, p.dt, max_events,
@@ -479,6 +508,7 @@ class Simulation:
             "n_event_cap_hits": int(self.n_event_cap_hits),
             "rest_energy_removed": float(self.rest_energy_removed),
             "n_rest_events": int(self.n_rest_events),
+            "overlap_counts": self.overlap_counts.copy(),
         }
 
     @classmethod
@@ -511,4 +541,10 @@ class Simulation:
         self.n_event_cap_hits = int(state.get("n_event_cap_hits", 0))
         self.rest_energy_removed = float(state.get("rest_energy_removed", 0.0))
         self.n_rest_events = int(state.get("n_rest_events", 0))
+        if "overlap_counts" in state:  # states saved before the paper's stepping have none
+            counts = np.asarray(state["overlap_counts"], dtype=np.int64).reshape(-1)
+            if counts.shape != self.overlap_counts.shape:
+                raise ValueError(f"state holds {counts.size} overlap bins, expected "
+                                 f"{self.overlap_counts.size}")
+            self.overlap_counts[:] = counts
         return self

@@ -7,8 +7,9 @@ the far field from the fast-path table (:func:`sim.mobility.inplane_mobility`,
 :func:`sim.mobility.rpy_settling_velocity`), M^-1 and the resistance solve by
 LAPACK Cholesky (:func:`sim.linalg.potrf_potri`, :func:`sim.linalg.potrf_potrs`),
 the lubrication sum (:func:`sim.resistance.add_lubrication`) and the
-event-driven step (:func:`sim.collisions.advance_contacts`), so a run is bitwise the
-same on either path (tested).
+event-driven step (:func:`sim.collisions.advance_contacts`), or with
+``contact="paper"`` the paper's step (:func:`sim.overlap.advance_paper`), so a
+run is bitwise the same on either path (tested).
 
 Why: a thread that steps a simulation beside other Python threads (the
 dashboard's server, renderer and analysis) needs the GIL only once per
@@ -24,6 +25,7 @@ from .cell import max_displacement
 from .collisions import advance_contacts
 from .linalg import potrf_potri, potrf_potrs
 from .mobility import inplane_mobility, rpy_settling_velocity
+from .overlap import advance_paper
 from .resistance import add_lubrication
 
 __all__ = ["run_steps", "run_sampled", "HYDRO_NONE", "HYDRO_RPY", "HYDRO_SD", "ERR_MOBILITY",
@@ -81,7 +83,7 @@ def _terminal(xz, wall, vt_new, xz_all, m, rhs, hydro, table, hx, hz, lx, ly, lz
 def run_steps(n_steps, xz, v, vt, xz_vt, wall, work_xz, work_m, work_rhs, work_vt,
               hydro, table, hx, hz, lx, ly, lz, sxx, szz, r_lub, gap_min,
               st, dt, max_events, check, step0, hydro_every, hydro_move, rest_speed, wet,
-              rest, out):
+              rest, paper, overlap_counts, out):
     """Advance up to ``n_steps`` steps in place (positions, velocities, v_t).
 
     Parameters
@@ -117,12 +119,18 @@ def run_steps(n_steps, xz, v, vt, xz_vt, wall, work_xz, work_m, work_rhs, work_v
         Resting threshold and restitution rule (:func:`sim.collisions.advance_contacts`).
     rest : (K, 2) int64 array
         Resting pairs; the first out[10] rows are valid (read and written).
+    paper : bool
+        Step contacts the paper's way (:func:`sim.overlap.advance_paper`)
+        instead of :func:`sim.collisions.advance_contacts`.
+    overlap_counts : (sim.overlap.N_OVERLAP_BINS,) int64 array
+        Overlap-depth histogram of the paper's stepping (accumulated).
     out : (11,) float array
         Running totals, kept current after every step (so that they hold
         even if a kernel raises): out[0] steps done (add), out[1] the step
         at which v_t was computed (-1: never; read and written), out[2]
-        contact events (add), out[3] overlap repairs (add), out[4] deepest
-        overlap (max), out[5] 0, or (error code) + 10 * (LAPACK info),
+        contact events (add; impulses in the paper's stepping), out[3]
+        overlap repairs (add), out[4] deepest overlap (max), out[5] 0, or
+        (error code) + 10 * (LAPACK info),
         out[6] samples (:func:`run_sampled`), out[7] steps that hit the
         event cap (add), out[8] kinetic energy removed by resting (add),
         out[9] contacts that came to rest (add), out[10] resting pairs.
@@ -151,6 +159,12 @@ def run_steps(n_steps, xz, v, vt, xz_vt, wall, work_xz, work_m, work_rhs, work_v
                 xz_vt[i, 0] = xz[i, 0]
                 xz_vt[i, 1] = xz[i, 1]
             out[1] = step
+        if paper:
+            ev, _, depth = advance_paper(xz, v, vt, wall, lx, lz, st, dt, wet, overlap_counts)
+            out[0] += 1
+            out[2] += ev
+            out[4] = max(out[4], depth)
+            continue
         ev, rep, depth, n_rest = advance_contacts(xz, v, vt, wall, lx, lz, st, dt, max_events,
                                                   check, rest_speed, wet, rest, int(out[10]),
                                                   out[7:10])
@@ -167,7 +181,7 @@ def run_steps(n_steps, xz, v, vt, xz_vt, wall, work_xz, work_m, work_rhs, work_v
 def run_sampled(n_samples, every, xz, v, vt, xz_vt, wall, work_xz, work_m, work_rhs,
                 work_vt, hydro, table, hx, hz, lx, ly, lz, sxx, szz, r_lub, gap_min,
                 st, dt, max_events, check, step0, hydro_every, hydro_move, rest_speed, wet,
-                rest, xz_out, v_out, events_out, out):
+                rest, paper, overlap_counts, xz_out, v_out, events_out, out):
     """:func:`run_steps` in ``n_samples`` chunks of ``every`` steps, sampling after each.
 
     Parameters
@@ -188,7 +202,7 @@ def run_sampled(n_samples, every, xz, v, vt, xz_vt, wall, work_xz, work_m, work_
         run_steps(every, xz, v, vt, xz_vt, wall, work_xz, work_m, work_rhs, work_vt,
                   hydro, table, hx, hz, lx, ly, lz, sxx, szz, r_lub, gap_min,
                   st, dt, max_events, check, step0 + int(out[0]), hydro_every,
-                  hydro_move, rest_speed, wet, rest, out)
+                  hydro_move, rest_speed, wet, rest, paper, overlap_counts, out)
         if out[5] != 0.0:
             break
         for i in range(nm):
