@@ -83,7 +83,9 @@ def analyze_file(path, n_last=None, window="triangular", n_segments=4):
         ``file``, ``n_samples``, ``n_last``, ``dt_sample``, ``f0``, ``V_c``,
         ``V_bar``, ``f_c_over_f0``, ``f_s_over_f0``, ``alpha``,
         ``alpha_err``, ``fit_range_over_f0``, ``window``, ``note``,
-        ``params``; floats are plain (NaN where undefined).
+        ``params``, ``contacts`` and ``overlap``
+        (:attr:`granviz.runs.runfile.RunFile.overlap_diagnostics`); floats
+        are plain (NaN where undefined).
     """
     from granviz.runs.runfile import open_run
     from granviz.analysis.spectra import analyze_series
@@ -98,6 +100,7 @@ def analyze_file(path, n_last=None, window="triangular", n_segments=4):
         v_bar = rf.v_bar[-n:]
         dt_s = rf.dt_sample
         contacts = rf.contact_diagnostics
+        overlap = rf.overlap_diagnostics
     lz = float(params.box[2])
     # The V-bar series is already -<v_z> over the spheres, sampled every
     # dt_sample; as a (T, 1) array of "z velocities" -v_bar its mean is V-bar.
@@ -116,7 +119,7 @@ def analyze_file(path, n_last=None, window="triangular", n_segments=4):
         "alpha": float(res["alpha"]), "alpha_err": float(res["alpha_err"]),
         "fit_range_over_f0": [float(x) for x in res["fit_range_over_f0"]],
         "window": window, "note": "; ".join(notes), "params": params.to_dict(),
-        "contacts": contacts,
+        "contacts": contacts, "overlap": overlap,
     }
 
 
@@ -137,7 +140,7 @@ def main(args):
         return 0
     p = r["params"]
     print(f"{r['file']}: St' = {p['st']:g}, N = {p['n']}, hydro = {p['hydro']}, "
-          f"{r['n_samples']} samples every {r['dt_sample']:g} a/U0")
+          f"contact = {p['contact']}, {r['n_samples']} samples every {r['dt_sample']:g} a/U0")
     if r["note"]:
         print(f"note: {r['note']}")
     lo, hi = r["fit_range_over_f0"]
@@ -151,4 +154,10 @@ def main(args):
     c = r["contacts"]
     print(f"  contacts: event cap hit in {c['n_event_cap_hits']} steps, {c['n_rest_events']} "
           f"came to rest, kinetic energy removed by resting {c['rest_energy_removed']:.4g} U0^2")
+    o = r["overlap"]
+    if p["contact"] == "paper":
+        print(f"  overlaps: deepest {o['max']:.3g} a, median {o['median']:.3g} a over "
+              f"{o['n']} overlapping pair-steps (paper stepping: overlap allowed)")
+    else:
+        print(f"  overlaps: deepest {o['max']:.3g} a found by the end-of-step check")
     return 0

@@ -9,7 +9,7 @@ from granviz.cli.args import CommandError, number
 HELP = "run one simulation and write an HDF5 (H5MD) run file"
 
 _SIM_OPTIONS = ("preset", "st", "n", "box", "hydro", "wall", "seed", "dt", "restitution",
-                "rest_speed")
+                "rest_speed", "contact")
 
 
 def add_arguments(p):
@@ -32,6 +32,9 @@ def add_arguments(p):
                         "e = exp(-35 / (St' u_n))")
     p.add_argument("--rest-speed", type=float, metavar="U",
                    help="resting threshold in U0 (0 is off; default SimParams.rest_speed)")
+    p.add_argument("--contact", choices=("exact", "paper"),
+                   help="contact stepping: exact (event-driven, no overlap; default) or paper "
+                        "(the author's code: overlap allowed, velocity-only impulses)")
     p.add_argument("--t-end", type=float, metavar="T",
                    help="end time in a/U0 (with --resume: default the file's)")
     p.add_argument("--out", metavar="FILE.h5", help="run file to write")
@@ -53,7 +56,7 @@ def _params(args):
     from sim import SimParams
     over = {"st": args.st, "n": args.n, "hydro": args.hydro, "wall": args.wall,
             "seed": args.seed, "dt": args.dt, "restitution": args.restitution,
-            "rest_speed": args.rest_speed,
+            "rest_speed": args.rest_speed, "contact": args.contact,
             "box": None if args.box is None else tuple(args.box)}
     over = {k: v for k, v in over.items() if v is not None}
     try:
@@ -100,9 +103,12 @@ def main(args):
           f"({res.steps} in all, dt = {p.dt:g}), {res.n_samples} samples, "
           f"{res.n_frames} frames")
     print(f"  St' = {p.st:g}, N = {p.n}, box = {' x '.join(f'{b:g}' for b in p.box)}, "
-          f"hydro = {p.hydro}, wall = {p.wall}, seed = {p.seed}")
+          f"hydro = {p.hydro}, wall = {p.wall}, seed = {p.seed}, contact = {p.contact}")
     print(f"  collisions {res.n_collisions}, V-bar (mean over t > 0) {vbar}, "
           f"wall time {res.wall_time:.1f} s")
+    if p.contact == "paper":
+        print(f"  overlaps: deepest {res.max_overlap:.3g} a, median {res.overlap_median:.3g} a "
+              "(overlapping pair-steps)")
     if res.interrupted:
         print(f"  interrupted: the file holds the run up to t = {res.t:g}; continue with "
               f"`granviz run --resume {res.path}`")

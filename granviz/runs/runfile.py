@@ -28,7 +28,8 @@ is an H5MD time-dependent element, ``(T, ...)`` its ``value`` shape)::
     /parameters                attrs: every SimParams field, granviz_version,
                                schema, schema_version, units
         sampling               attrs: dt_sample, sample_every, position_every, ...
-    /granviz                   attrs: n_samples, n_frames, t_end, complete
+    /granviz                   attrs: n_samples, n_frames, t_end, complete; the
+                               contact and overlap diagnostics of the last flush
         commit                 (8,) float64: the last completed flush (below)
         checkpoint/0, /1       Simulation.get_state(), two alternating slots
 
@@ -129,10 +130,14 @@ def _from_attr(v):
 
 
 #: SimParams fields newer than some run files: missing ones take their defaults
-_LATER_FIELDS = ("restitution", "rest_speed")
+_LATER_FIELDS = ("restitution", "rest_speed", "contact")
 #: /granviz attributes from Simulation: steps that hit the event cap, kinetic
 #: energy removed by resting contacts (per sphere mass, U0^2), contacts that rested
 CONTACT_DIAGNOSTICS = ("n_event_cap_hits", "rest_energy_removed", "n_rest_events")
+#: /granviz attributes from Simulation: deepest overlap at a step end (a) and
+#: the histogram of overlapping pair-steps (``contact="paper"``), on the bins
+#: of the attribute ``overlap_edges`` (a; sim.overlap.OVERLAP_EDGES)
+OVERLAP_DIAGNOSTICS = ("max_overlap", "overlap_counts")
 
 
 def _write_state(group, state):
@@ -533,9 +538,12 @@ class RunWriter:
         g.attrs["n_frames"] = self.n_frames
         c = self._commit
         if state is not None:
-            for key in CONTACT_DIAGNOSTICS:  # also readable without the checkpoint
-                if key in state:
+            for key in CONTACT_DIAGNOSTICS + OVERLAP_DIAGNOSTICS:  # also readable
+                if key in state:                                   # without the checkpoint
                     g.attrs[key] = state[key]
+            if "overlap_counts" in state and "overlap_edges" not in g.attrs:
+                from sim.overlap import OVERLAP_EDGES
+                g.attrs["overlap_edges"] = OVERLAP_EDGES
             slot = 1 if c["slot"] == 0 else 0
             _write_state(g["checkpoint"].require_group(str(slot)), state)
             c.update({"slot": slot, "ck_n_samples": self.n_samples,
@@ -808,6 +816,26 @@ class RunFile:
         """{name: value} of :data:`CONTACT_DIAGNOSTICS` at the last flush (0 if not stored)."""
         g = self._f["granviz"].attrs
         return {k: _from_attr(g[k]) if k in g else 0 for k in CONTACT_DIAGNOSTICS}
+
+    @property
+    def overlap_diagnostics(self):
+        """Overlap depths at the step ends up to the last flush (``contact="paper"``).
+
+        Returns
+        -------
+        dict
+            ``max`` (deepest overlap, a), ``median`` (of the overlapping
+            pair-steps, a, to a bin: :func:`sim.overlap.overlap_median`),
+            ``n`` (overlapping pair-steps), ``edges`` (a) and ``counts``;
+            zeros and empty lists in a file written before they existed.
+        """
+        from sim.overlap import overlap_median
+        g = self._f["granviz"].attrs
+        counts = [int(c) for c in g["overlap_counts"]] if "overlap_counts" in g else []
+        edges = [float(e) for e in g["overlap_edges"]] if "overlap_edges" in g else []
+        return {"max": float(g["max_overlap"]) if "max_overlap" in g else 0.0,
+                "median": overlap_median(counts, edges) if counts else 0.0,
+                "n": int(sum(counts)), "edges": edges, "counts": counts}
 
     @property
     def checkpoint(self):

@@ -69,6 +69,9 @@ class RunResult:
         Time of the checkpoint this call continued from.
     complete : bool
         The file reached its end time.
+    max_overlap, overlap_median : float
+        Deepest overlap at a step end since t = 0 and the median of the
+        overlapping pair-steps (``contact="paper"``; :class:`sim.Simulation`), a.
     """
 
     path: str
@@ -84,6 +87,8 @@ class RunResult:
     interrupted: bool
     resumed_from: float | None
     complete: bool
+    max_overlap: float = 0.0
+    overlap_median: float = 0.0
 
 
 class _StopFlag:
@@ -324,7 +329,8 @@ def run_to_file(params, t_end, out, *, grid=None, position_every=None, sample_dt
                      steps_this_call=sim.step_count - step0, n_samples=n_samples,
                      n_frames=n_frames, n_collisions=int(sim.n_collisions), v_bar=v_bar,
                      wall_time=_time.perf_counter() - wall0, interrupted=interrupted,
-                     resumed_from=resumed_from, complete=complete)
+                     resumed_from=resumed_from, complete=complete,
+                     max_overlap=float(sim.max_overlap), overlap_median=sim.overlap_median)
 
 
 def _flush_interval(flush_every, dt_s):

@@ -42,3 +42,28 @@ def test_analyze_refuses_a_run_too_short_to_analyse(tmp_path, capsys):
     run_to_file(SimParams(n=5, hydro="none"), 3.0, out, progress=False)
     code, _, err = _granviz(capsys, "analyze", out)
     assert code == 2 and "only 11 samples" in err and err.count("\n") == 1
+
+
+def test_run_contact_paper_and_analyze_report_the_overlaps(tmp_path, capsys):
+    out = tmp_path / "p.h5"
+    code, text, err = _granviz(capsys, "run", "--preset", "b", "--hydro", "rpy", "--dt", "0.3",
+                               "--contact", "paper", "--t-end", 60, "--out", out,
+                               "--no-progress")
+    assert code == 0, err
+    assert "contact = paper" in text and "overlaps: deepest" in text
+    code, stdout, err = _granviz(capsys, "analyze", out, "--json")
+    assert code == 0, err
+    r = json.loads(stdout)
+    assert r["params"]["contact"] == "paper" and r["params"]["gap_min"] == 1e-10
+    o = r["overlap"]
+    assert o["max"] > 0.0 and o["n"] == sum(o["counts"]) > 0
+    assert 0.0 < o["median"] <= o["max"]
+    code, text, _ = _granviz(capsys, "analyze", out)
+    assert code == 0 and "contact = paper" in text
+    assert f"deepest {o['max']:.3g} a, median {o['median']:.3g} a over {o['n']}" in text
+    # the default is the exact model
+    exact = tmp_path / "e.h5"
+    assert _granviz(capsys, "run", "--preset", "b", "--hydro", "rpy", "--dt", "0.3",
+                    "--t-end", 60, "--out", exact, "--no-progress")[0] == 0
+    code, text, _ = _granviz(capsys, "analyze", exact)
+    assert "contact = exact" in text and "found by the end-of-step check" in text

@@ -68,3 +68,13 @@ def test_bad_file_in_a_real_process_has_no_traceback(tmp_path):
     assert res.returncode == 2
     assert res.stderr.strip().count("\n") == 0 and "Traceback" not in res.stderr
     assert res.stderr.startswith("granviz analyze: error:")
+
+
+def test_contact_must_be_exact_or_paper(tmp_path, capsys):
+    # argparse's own choice check, as for --hydro and --restitution
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["run", "--contact", "soft", "--t-end", "1", "--out", str(tmp_path / "y.h5"),
+                  "--no-progress"])
+    assert exc.value.code == 2
+    assert "--contact: invalid choice: 'soft'" in capsys.readouterr().err
+    assert not (tmp_path / "y.h5").exists()
