@@ -16,12 +16,14 @@ The measures come from :func:`granviz.runs.measures.measure_run` on
 run files (one per seed) over the window after the transient; errors are
 standard errors over seeds (:func:`granviz.paper.table2.seed_stat`).
 
-Claims run here with the exact model (:func:`run_claims`):
+Claims run here (:func:`run_claims`) with the exact model:
 ``a_frozen_exact``, ``bc_broad``, ``d_unsteady``, ``uniform_unstable``,
-``wall_larger_st``, ``kinematic_wave``.  ``n60_frozen`` and the
-``a_frozen_paper_dt<dt>`` scan need the simulator's resting contacts and its
-paper stepping mode; their record functions are here and take the same
-analyses.
+``wall_larger_st``, ``kinematic_wave``; and with the paper's own stepping
+(``SimParams(contact="paper")``, :mod:`sim.overlap`): ``a_frozen_paper``,
+run (a) at each time step of :data:`PAPER_DT_SCAN` (records
+``a_frozen_paper_dt<dt>``, then the scan's summary).  ``n60_frozen`` needs
+the simulator's resting contacts; its record function is here and takes the
+same analyses.
 
 Kinematic waves
 ---------------
@@ -60,7 +62,8 @@ __all__ = ["VERDICTS", "CLAIM_IDS", "PAPER_WORDS", "Claim", "FROZEN_FRACTION", "
            "LEAVES_UNIFORM", "BATCHELOR_SLOPE", "RICHARDSON_ZAKI_N", "KW_NS", "KW_SEEDS",
            "volume_fraction", "settling_curve", "fit_settling_curve", "kinematic_wave_speed",
            "uniform_baseline", "frozen_verdict", "a_frozen_exact_record",
-           "a_frozen_paper_records", "bc_broad_record", "n60_frozen_record",
+           "a_frozen_paper_records", "a_frozen_paper_record", "PAPER_DT_SCAN",
+           "PAPER_DT_SAMPLE", "bc_broad_record", "n60_frozen_record",
            "d_unsteady_record", "wall_larger_st_record", "uniform_unstable_record",
            "kinematic_wave_record", "CLAIM_RUNS", "plan_claim_runs", "build_records",
            "claims_markdown", "claims_html", "claims_figures", "write_claims", "run_claims"]
@@ -135,6 +138,16 @@ AGREE_REL = 0.1
 
 #: No-wall St' values scanned to match the wall run (St' = 10 with a wall).
 WALL_ST_SCAN = (10.0, 30.0, 100.0, 300.0, 1000.0)
+
+#: Time steps of the paper-stepping scan of run (a), a/U0.  The paper gives
+#: none; 0.05 is this project's finest, 1.0 a sphere radius per step at U0.
+PAPER_DT_SCAN = (0.05, 0.1, 0.3, 0.5, 1.0)
+
+#: Sampling interval of the scan's runs, a/U0: a multiple of every dt of
+#: :data:`PAPER_DT_SCAN` (the paper's 0.3 is not one of 0.5 and 1.0).  The
+#: frozen-cluster measures use the particle frames (every 15 a/U0, as in the
+#: other claims' runs), not the sampled series.
+PAPER_DT_SAMPLE = 3.0
 
 
 @dataclass(frozen=True)
@@ -406,29 +419,99 @@ def a_frozen_paper_records(analyses_by_dt):
     list of Claim
         In increasing dt; ids ``a_frozen_paper_dt<dt:g>`` with the ``dt``
         field; verdict by :func:`frozen_verdict` (does one frozen cluster
-        form at this dt?); ``extra`` holds ``overlap_max`` (deepest overlap
-        over every seed, a), ``overlap_mean`` (mean depth of the
-        overlapping pair-frames, a) and ``overlap_histogram`` (counts summed
-        over the seeds, with the edges).
+        form at this dt?); ``extra`` holds the overlaps of every step end of
+        the whole runs (``overlap_steps`` of measure_run, the simulation's
+        own record): ``overlap_max`` (deepest over every seed, a),
+        ``overlap_median`` (median depth of the overlapping pair-steps of all
+        seeds together, a, to a tenth of a decade:
+        :func:`sim.overlap.overlap_median`), ``overlap_pair_steps`` (their
+        number) and ``overlap_histogram`` (counts summed over the seeds,
+        with the edges).
     """
+    from sim.overlap import overlap_median
+
     if not analyses_by_dt:
         raise ValueError("analyses_by_dt is empty: give the analyses of at least one dt")
     out = []
     for dt in sorted(analyses_by_dt, key=float):
         an = _check_analyses(analyses_by_dt[dt], f"analyses_by_dt[{dt!r}]")
-        ov = [a["overlap"] for a in an]
-        n_tot = sum(o["n"] for o in ov)
-        counts = np.sum([o["counts"] for o in ov], axis=0).tolist()
+        ov = [a["overlap_steps"] for a in an]
+        edges = ov[0]["edges"]
+        counts = np.sum([o["counts"] for o in ov], axis=0).astype(int).tolist() if edges else []
+        n_tot = int(sum(counts))
         extra = {"overlap_max": max(o["max"] for o in ov),
-                 "overlap_mean": (sum(o["mean"] * o["n"] for o in ov) / n_tot) if n_tot
-                 else 0.0,
-                 "overlap_histogram": {"edges": ov[0]["edges"], "counts": counts}}
-        note = (f"Paper stepping at dt = {float(dt):g}: deepest overlap "
-                f"{extra['overlap_max']:.3g} a, mean {extra['overlap_mean']:.3g} a over "
-                f"{n_tot} overlapping pair-frames.")
+                 "overlap_median": overlap_median(counts, edges) if n_tot else 0.0,
+                 "overlap_pair_steps": n_tot,
+                 "overlap_histogram": {"edges": edges, "counts": counts}}
+        note = (f"Paper stepping at dt = {float(dt):g} (every step end of the whole runs): "
+                f"deepest overlap {extra['overlap_max']:.3g} a, median "
+                f"{extra['overlap_median']:.3g} a over {n_tot} overlapping pair-steps.")
         out.append(_frozen_record(f"a_frozen_paper_dt{float(dt):g}", an, PAPER_WORDS["a_frozen"],
                                   extra=extra, dt=float(dt), note=note))
     return out
+
+
+def a_frozen_paper_record(dt_records):
+    """``a_frozen_paper``: does the paper's own stepping give run (a)'s frozen cluster?
+
+    The paper gives no time step, so the claim is tested over the scan:
+
+    Parameters
+    ----------
+    dt_records : list of Claim
+        :func:`a_frozen_paper_records` (one per dt).
+
+    Returns
+    -------
+    Claim
+        ``ours`` per dt (keys ``f"{dt:g}"``): largest-cluster fraction,
+        internal motion, deepest overlap (a); ``extra`` ``dt_scan``,
+        ``dt_frozen`` (the dts whose record holds) and ``verdicts``.
+        Verdict: "holds" when some dt of the scan gives one frozen lasting
+        cluster (its record holds), "partly" when none does but some
+        record is partly, "fails" when every record fails.
+    """
+    recs = sorted(dt_records, key=lambda r: r.dt)
+    if not recs:
+        raise ValueError("dt_records is empty: give the records of at least one dt")
+    key = {r.dt: f"{r.dt:g}" for r in recs}
+    verdicts = {key[r.dt]: r.verdict for r in recs}
+    frozen = [r.dt for r in recs if r.verdict == "holds"]
+    if frozen:
+        verdict = "holds"
+    elif any(r.verdict == "partly" for r in recs):
+        verdict = "partly"
+    else:
+        verdict = "fails"
+    ours = {m: {key[r.dt]: r.ours[m] for r in recs}
+            for m in ("largest_cluster_fraction", "internal_motion")}
+    err = {m: {key[r.dt]: r.error[m] for r in recs} for m in ours}
+    ours["overlap_max"] = {key[r.dt]: r.extra["overlap_max"] for r in recs}
+    err["overlap_max"] = {key[r.dt]: None for r in recs}
+    per = "; ".join(f"dt {key[r.dt]}: {r.verdict} (fraction "
+                    f"{r.ours['largest_cluster_fraction']:.3g}, motion "
+                    f"{r.ours['internal_motion']:.3g}, deepest overlap "
+                    f"{r.extra['overlap_max']:.3g} a, median {r.extra['overlap_median']:.3g} a)"
+                    for r in recs)
+    notes = (f"The paper's stepping (the author's later public code: forward Euler with no "
+             f"contact handling at St' = 0, lubrication evaluated as touching for overlapping "
+             f"pairs) at each dt of the scan; the paper gives no dt. Verdict: holds when some "
+             f"dt gives one frozen lasting cluster ({FROZEN_FRACTION:g}, {FROZEN_MOTION:g} "
+             f"as in a_frozen_exact). Per dt: {per}. One frozen cluster at dt = "
+             f"{', '.join(f'{d:g}' for d in frozen) if frozen else 'none of the scan'}.")
+    settings = dict(recs[0].settings)
+    settings["dt"] = [r.dt for r in recs]
+    settings["files"] = [f for r in recs for f in r.settings["files"]]
+    return Claim(id="a_frozen_paper", claim=PAPER_WORDS["a_frozen"],
+                 metric="per time step dt (a/U0) of the paper's stepping: largest-cluster "
+                        "fraction (gap < 0.2 a), internal motion of the largest cluster "
+                        "(/ V-bar), deepest overlap 2 - r at a step end (a)",
+                 paper={"dt": "not given", "largest_cluster_fraction": "one sharp cluster (~1)",
+                        "internal_motion": "almost frozen (~0)"},
+                 ours=ours, error=err, seeds=min(r.seeds for r in recs), verdict=verdict,
+                 notes=notes, settings=settings,
+                 extra={"dt_scan": [r.dt for r in recs], "dt_frozen": frozen,
+                        "verdicts": verdicts})
 
 
 # ---------------------------------------------------------------------------
@@ -945,6 +1028,7 @@ def kinematic_wave_record(curve, runs_vc, sweep=None):
 #: Runs (labels of :func:`plan_claim_runs`) each claim that runs now needs.
 CLAIM_RUNS = {
     "a_frozen_exact": ("a",),
+    "a_frozen_paper": tuple(f"a_paper_dt{dt:g}" for dt in PAPER_DT_SCAN),
     "bc_broad": ("a", "b", "c"),
     "d_unsteady": ("b", "d"),
     "wall_larger_st": ("wall_st10", "b", "st30", "c", "st300", "st1000"),
@@ -970,7 +1054,10 @@ def plan_claim_runs(out_dir, seeds=3, hydro="sd", dt=None, first_seed=0, claims=
     Runs (a)-(e) are :func:`granviz.paper.table1.plan_runs` (the same files
     as ``granviz reproduce``, so they are shared); the wall claim adds St' =
     30, 300, 1000 at N = 30 without a wall (labels ``st30`` ...) and St' =
-    10 with the wall (``wall_st10``).
+    10 with the wall (``wall_st10``); the paper-stepping scan is run (a)
+    with ``contact="paper"`` at each dt of :data:`PAPER_DT_SCAN` (labels
+    ``a_paper_dt<dt>``; ``dt`` does not apply to them), to be sampled every
+    :data:`PAPER_DT_SAMPLE` (:func:`run_claims`).
 
     Parameters
     ----------
@@ -1001,10 +1088,12 @@ def plan_claim_runs(out_dir, seeds=3, hydro="sd", dt=None, first_seed=0, claims=
     extra = {f"st{st:g}": dict(st=st, n=30) for st in WALL_ST_SCAN if st not in (10.0, 100.0)}
     extra["wall_st10"] = dict(st=10.0, n=30, wall=True)
     over = {"hydro": hydro} | ({} if dt is None else {"dt": dt})
+    extra.update({f"a_paper_dt{d:g}": dict(st=0.0, n=30, dt=d, contact="paper")
+                  for d in PAPER_DT_SCAN})
     for label, kw in extra.items():
         for seed in range(int(first_seed), int(first_seed) + int(seeds)):
-            p = SimParams(seed=seed, **kw, **over)
-            name = f"{label}_{p.hydro}_dt{p.dt:g}_seed{seed}.h5"
+            p = SimParams(seed=seed, **({**over, **kw}))
+            name = f"{label.split('_dt')[0]}_{p.hydro}_dt{p.dt:g}_seed{seed}.h5"
             specs.setdefault(label, []).append(RunSpec(label, seed, p,
                                                        os.path.join(out_dir, name)))
     return {k: v for k, v in specs.items() if k in wanted}
@@ -1056,6 +1145,11 @@ def build_records(specs, t_end, curve, baseline_seeds=64, sweep=None):
     records = []
     if have("a_frozen_exact"):
         records.append(a_frozen_exact_record(an["a"]))
+    if have("a_frozen_paper"):
+        scan = a_frozen_paper_records({float(lab[len("a_paper_dt"):]): an[lab]
+                                       for lab in CLAIM_RUNS["a_frozen_paper"]})
+        records.append(a_frozen_paper_record(scan))
+        records.extend(scan)
     if have("bc_broad"):
         records.append(bc_broad_record(an["a"], an["b"], an["c"], baselines[30]))
     if have("d_unsteady"):
@@ -1282,7 +1376,8 @@ def run_claims(out_dir, seeds=3, t_end=None, workers=2, hydro="sd", dt=None, pro
     hydro : {"none", "rpy", "sd"}
         Hydrodynamics of the runs; the settling curve is always "sd".
     dt : float, optional
-        Time step, a/U0.
+        Time step of the exact-model runs, a/U0 (the paper-stepping scan
+        steps at each dt of :data:`PAPER_DT_SCAN`).
     progress : bool
         One progress bar over all runs.
     kw_ns, kw_seeds :
@@ -1316,7 +1411,12 @@ def run_claims(out_dir, seeds=3, t_end=None, workers=2, hydro="sd", dt=None, pro
     os.makedirs(out_dir, exist_ok=True)
     specs = plan_claim_runs(out_dir, seeds=seeds, hydro=hydro, dt=dt, claims=claims)
     flat = [s for g in specs.values() for s in g]
-    results = run_all(flat, t_end, workers=workers, progress=progress)
+    paper = [s for s in flat if s.params.contact == "paper"]
+    exact = [s for s in flat if s.params.contact != "paper"]
+    results = run_all(exact, t_end, workers=workers, progress=progress) if exact else {}
+    if paper:  # sampled every PAPER_DT_SAMPLE: 0.3 is no multiple of every dt of the scan
+        results.update(run_all(paper, t_end, workers=workers, progress=progress,
+                               dt_sample=PAPER_DT_SAMPLE))
     curve = settling_curve(kw_ns, kw_seeds, box=flat[0].params.box, hydro="sd")
     records, analyses = build_records(specs, t_end, curve, sweep=sweep)
     paths = write_claims(records, out_dir, commands=commands)

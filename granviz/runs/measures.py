@@ -51,6 +51,8 @@ def measure_run(path, t_start=None, gap=LINK_GAP):
         smoothed over :data:`granviz.analysis.clusters.PATTERN_SMOOTHING`, as in Table II);
         ``pattern_persistence`` (a/U0, :func:`granviz.analysis.clusters.pattern_persistence`);
         ``overlap`` (:func:`granviz.analysis.clusters.overlap_histogram` of the frames, wall included);
+        ``overlap_steps`` (the simulation's own record over every step end
+        of the whole run: :attr:`granviz.runs.runfile.RunFile.overlap_diagnostics`);
         ``contact`` (the run's contact mode, "exact" when the parameters
         have none).
     """
@@ -78,6 +80,7 @@ def measure_run(path, t_start=None, gap=LINK_GAP):
         kymo = rf.kymograph[keep]
         sampling = rf.sampling
         wall = rf.wall_positions
+        overlap_steps = rf.overlap_diagnostics
     n = pos.shape[1]
     dt_frame = float(np.median(np.diff(ft)))
     labels = cluster_labels(pos, box, g)
@@ -111,5 +114,6 @@ def measure_run(path, t_start=None, gap=LINK_GAP):
         "density_correlation_length": density_correlation_length(kymo, bin_h),
         "V_c": v_c, "pattern_persistence": persist,
         "overlap": overlap_histogram(overlap_depths(pos, box, wall)),
+        "overlap_steps": overlap_steps,
         "contact": str(getattr(params, "contact", "exact")),
     }

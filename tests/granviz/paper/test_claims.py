@@ -12,7 +12,8 @@ import pytest
 from sim import SimParams
 
 from granviz.paper.claims import (BATCHELOR_SLOPE, LEAVES_UNIFORM, PAPER_WORDS, VERDICTS, Claim,
-                                  a_frozen_exact_record, a_frozen_paper_records,
+                                  a_frozen_exact_record, a_frozen_paper_record,
+                                  a_frozen_paper_records,
                                   bc_broad_record, claims_html, claims_markdown,
                                   d_unsteady_record, fit_settling_curve, frozen_verdict,
                                   kinematic_wave_record, kinematic_wave_speed,
@@ -36,7 +37,9 @@ def analysis(seed=0, st=0.0, n=30, wall=False, spread=0.0, **values):
             "uniformity_index": 2.0, "density_correlation_length": 5.0, "V_c": 0.1,
             "pattern_persistence": 500.0,
             "overlap": {"max": 0.0, "mean": 0.0, "n": 0, "edges": [1e-3, 1e-2, 1e-1],
-                        "counts": [0, 0]}}
+                        "counts": [0, 0]},
+            "overlap_steps": {"max": 0.0, "median": 0.0, "n": 0, "edges": [1e-3, 1e-2, 1e-1],
+                              "counts": [0, 0]}}
     base.update(values)
     for k in ("largest_cluster_fraction", "internal_motion", "horizontal_velocity_variance",
               "collision_rate", "uniformity_index", "density_correlation_length", "V_c",
@@ -110,21 +113,38 @@ def test_a_frozen_exact_record_from_seeds():
 
 
 def test_a_frozen_paper_scan_records():
-    ov = lambda m, n: {"max": m, "mean": m / 2, "n": n, "edges": [1e-3, 1e-2, 1e-1],
-                       "counts": [n, 0]}
-    by_dt = {0.5: seeds(overlap=ov(0.3, 4)), 0.05: seeds(largest_cluster_fraction=0.2,
-                                                          cluster_lifetime=30.0,
-                                                          overlap=ov(0.01, 2))}
+    # the simulation's own record of every step end (RunFile.overlap_diagnostics)
+    ov = lambda m, counts: {"max": m, "median": m / 2, "n": sum(counts),
+                            "edges": [1e-3, 1e-2, 1e-1], "counts": counts}
+    by_dt = {0.5: seeds(overlap_steps=ov(0.3, [1, 3])),
+             0.05: seeds(largest_cluster_fraction=0.2, cluster_lifetime=30.0,
+                         overlap_steps=ov(0.01, [2, 0]))}
     recs = a_frozen_paper_records(by_dt)
     assert [r.id for r in recs] == ["a_frozen_paper_dt0.05", "a_frozen_paper_dt0.5"]
     assert [r.dt for r in recs] == [0.05, 0.5]
     assert [r.verdict for r in recs] == ["fails", "holds"]
     d = recs[1].to_dict()
     assert d["dt"] == 0.5 and d["overlap_max"] == 0.3
-    assert d["overlap_mean"] == pytest.approx(0.15)
-    assert d["overlap_histogram"]["counts"] == [12, 0]  # summed over the 3 seeds
+    assert d["overlap_histogram"]["counts"] == [3, 9]  # summed over the 3 seeds
+    assert d["overlap_pair_steps"] == 12
+    # the median pair-step lies in the bin [1e-2, 1e-1): its geometric centre
+    assert d["overlap_median"] == pytest.approx(math.sqrt(1e-3))
+    assert recs[0].extra["overlap_median"] == pytest.approx(math.sqrt(1e-5))
     with pytest.raises(ValueError, match="analyses_by_dt is empty"):
         a_frozen_paper_records({})
+    # the scan's summary: holds as soon as one dt gives the frozen cluster
+    top = a_frozen_paper_record(recs)
+    assert top.id == "a_frozen_paper" and top.verdict == "holds" and top.dt is None
+    d = top.to_dict()
+    assert d["dt_frozen"] == [0.5] and d["verdicts"] == {"0.05": "fails", "0.5": "holds"}
+    assert d["ours"]["largest_cluster_fraction"] == {"0.05": pytest.approx(0.2),
+                                                     "0.5": pytest.approx(0.9)}
+    assert d["ours"]["overlap_max"] == {"0.05": 0.01, "0.5": 0.3}
+    assert d["settings"]["dt"] == [0.05, 0.5] and len(d["settings"]["files"]) == 6
+    assert "dt 0.5: holds" in top.notes
+    assert a_frozen_paper_record(recs[:1]).verdict == "fails"
+    with pytest.raises(ValueError, match="dt_records is empty"):
+        a_frozen_paper_record([])
 
 
 def test_bc_broad_rules():
@@ -293,8 +313,9 @@ def test_reproduce_claims_command_on_tiny_runs(tmp_path):
     assert cli.main(argv) == 0
     data = json.loads((out / "claims.json").read_text())
     ids = [r["id"] for r in data]
-    assert ids == ["a_frozen_exact", "bc_broad", "d_unsteady", "wall_larger_st",
-                   "uniform_unstable", "kinematic_wave"]
+    paper_ids = [f"a_frozen_paper_dt{dt:g}" for dt in (0.05, 0.1, 0.3, 0.5, 1.0)]
+    assert ids == ["a_frozen_exact", "a_frozen_paper", *paper_ids, "bc_broad", "d_unsteady",
+                   "wall_larger_st", "uniform_unstable", "kinematic_wave"]
     for r in data:
         assert set(r) >= {"id", "claim", "metric", "paper", "ours", "error", "seeds",
                           "verdict", "notes", "settings"}
@@ -309,7 +330,12 @@ def test_reproduce_claims_command_on_tiny_runs(tmp_path):
     assert len(srcs) == 4  # Figs. 1, 2 and the two claims figures
     assert base64.b64decode(srcs[-1].split(",", 1)[1]).startswith(b"\x89PNG")
     h5 = sorted(p for p in os.listdir(out) if p.endswith(".h5"))
-    assert len(h5) == 27  # (a)-(e), St' 30, 300, 1000 and the wall, 3 seeds each
+    # (a)-(e), St' 30, 300, 1000, the wall and (a) with the paper's stepping at 5 dt,
+    # 3 seeds each
+    assert len(h5) == 42
+    paper = data[ids.index("a_frozen_paper_dt1")]
+    assert paper["settings"]["contact"] == "paper" and paper["settings"]["dt"] == 1.0
+    assert paper["overlap_max"] > 0.0  # far field only: Euler steps overlap freely
     mtimes = {p: os.path.getmtime(out / p) for p in h5}
     # again: every run is skipped (files untouched), the section is replaced, not added
     assert cli.main(argv) == 0
@@ -329,7 +355,16 @@ def test_plan_claim_runs_shares_the_reproduce_files_and_selects_by_claim(tmp_pat
     from granviz.paper.table1 import plan_runs
 
     specs = plan_claim_runs(tmp_path, seeds=3)
-    assert sorted(specs) == ["a", "b", "c", "d", "e", "st1000", "st30", "st300", "wall_st10"]
+    assert sorted(specs) == ["a", "a_paper_dt0.05", "a_paper_dt0.1", "a_paper_dt0.3",
+                             "a_paper_dt0.5", "a_paper_dt1", "b", "c", "d", "e", "st1000",
+                             "st30", "st300", "wall_st10"]
+    scan = specs["a_paper_dt0.5"]
+    assert [s.params for s in scan] == [SimParams.preset("a", seed=k, dt=0.5, contact="paper")
+                                        for k in range(3)]
+    assert os.path.basename(scan[1].path) == "a_paper_sd_dt0.5_seed1.h5"
+    # the scan keeps its own time steps when the others are given one
+    assert plan_claim_runs(tmp_path, dt=0.05, claims=["a_frozen_paper"])[
+        "a_paper_dt1"][0].params.dt == 1.0
     assert [s.path for s in specs["b"]] == [s.path for s in plan_runs(tmp_path, "b", seeds=3)]
     assert all(s.params.wall and s.params.st == 10.0 for s in specs["wall_st10"])
     assert sorted(plan_claim_runs(tmp_path, claims=["d_unsteady"])) == ["b", "d"]
