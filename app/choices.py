@@ -10,6 +10,7 @@ No Panel here: the menus' entries and how a choice becomes the
   settings for the user (:data:`HYDRO_CHOICES`; ``auto``, the default, is
   the cheapest measured setting within 1 % on V-bar, from
   :func:`granviz.fidelity.choose_settings`);
+- the contact stepping (:data:`CONTACT_CHOICES`: ``sim.CONTACT_MODES``);
 - the kymograph window and the speed limit (:data:`WINDOWS`, :data:`SPEEDS`);
 - URL query arguments of the first run (:func:`params_from_args`) and of the
   view (:func:`view_from_args`), e.g. ``/?preset=d&hydro=rpy``: ``preset``,
@@ -29,7 +30,8 @@ import numpy as np
 import sim
 from sim import SimParams
 
-__all__ = ["ST_GRID", "HYDRO_CHOICES", "DEFAULT_HYDRO_CHOICE", "WINDOWS", "SPEEDS",
+__all__ = ["ST_GRID", "HYDRO_CHOICES", "DEFAULT_HYDRO_CHOICE", "CONTACT_CHOICES", "WINDOWS",
+           "SPEEDS",
            "CUSTOM", "preset_labels", "preset_of", "st_label", "nearest_st", "settings_label",
            "hydro_options", "resolve_hydro", "url_arg", "params_from_args", "ViewChoices",
            "view_from_args"]
@@ -47,6 +49,11 @@ HYDRO_CHOICES = {}
 
 #: The menu entry a new session starts with when the URL names no level.
 DEFAULT_HYDRO_CHOICE = "auto"
+
+#: Contact menu, label -> ``SimParams.contact`` (one entry per ``sim.CONTACT_MODES``):
+#: the exact event-driven contacts, or the stepping of the paper's own code
+#: (overlap allowed, :mod:`sim.overlap`).
+CONTACT_CHOICES = {"exact (no overlap)": "exact", "paper's stepping (overlaps)": "paper"}
 
 #: Kymograph windows, label -> a/U0 (None: the whole run in memory).
 WINDOWS = {"150 a/U0": 150.0, "300 a/U0": 300.0, "1000 a/U0": 1000.0,
@@ -106,7 +113,8 @@ def settings_label(params):
     """The settings a run's hydrodynamics actually uses, in a few words.
 
     E.g. "r_lub 8, every 2, dt 0.3": lubrication cut-off (sd), terminal
-    velocities refreshed every k steps (when k > 1), time step.
+    velocities refreshed every k steps (when k > 1), time step; and
+    "paper's stepping" when contacts step as in the paper's own code.
     """
     parts = []
     if params.hydro == "sd":
@@ -114,6 +122,8 @@ def settings_label(params):
     if params.hydro != "none" and params.hydro_every > 1:
         parts.append(f"every {params.hydro_every}")
     parts.append(f"dt {params.dt:g}")
+    if params.contact == "paper":
+        parts.append("paper's stepping")
     return ", ".join(parts)
 
 

@@ -20,9 +20,9 @@ What a person can do:
 - St' (slider on a 1-2-5 log grid with 0 and inf at the ends) applies live
   to the running simulation; the running spectrum restarts from that moment
   (a spectrum across a change of St' mixes two states);
-- N, hydrodynamic level, wall and seed restart the run from a new random
-  configuration (spheres are not added or removed live); so do the paper
-  presets and Reset;
+- N, hydrodynamic level, contact stepping, wall and seed restart the run
+  from a new random configuration (spheres are not added or removed live);
+  so do the paper presets and Reset;
 - pause/resume; colour the spheres by speed or local density; the
   kymograph's time window; a speed limit in a/U0 per second;
 - save the current run to a run file (on the server, or downloaded), open a
@@ -49,8 +49,8 @@ import sim
 from sim import SimParams
 
 from .analysis import MAX_SAMPLES, live_analysis
-from .choices import (CUSTOM, HYDRO_CHOICES, ST_GRID, WINDOWS, hydro_options, nearest_st,
-                      params_from_args, preset_labels, preset_of, resolve_hydro,
+from .choices import (CONTACT_CHOICES, CUSTOM, HYDRO_CHOICES, ST_GRID, WINDOWS, hydro_options,
+                      nearest_st, params_from_args, preset_labels, preset_of, resolve_hydro,
                       settings_label, view_from_args)
 from .replay import load_replay
 from .session import DashboardSession
@@ -159,7 +159,7 @@ class Dashboard:
     def _wire(self, c):
         c.st.param.watch(self._on_st, "value")
         c.n.param.watch(self._on_restart_widget, "value_throttled")
-        for wd in (c.hydro, c.wall, c.seed):
+        for wd in (c.hydro, c.contact, c.wall, c.seed):
             wd.param.watch(self._on_restart_widget, "value")
         c.preset.param.watch(self._on_preset, "value")
         c.pause.on_click(self._on_pause)
@@ -217,7 +217,8 @@ class Dashboard:
         # one menu entry must not stick to the next
         c = self.controls
         p = SimParams(st=c.st.value, n=int(c.n.value), box=self.params.box,
-                      wall=bool(c.wall.value), seed=int(c.seed.value))
+                      wall=bool(c.wall.value), seed=int(c.seed.value),
+                      contact=CONTACT_CHOICES[c.contact.value])
         return resolve_hydro(p, c.hydro.value)
 
     def _restart(self, why):

@@ -30,8 +30,8 @@ import numpy as np
 import panel as pn
 from panel.models import HTML as _HTMLModel
 
-from .choices import (SPEEDS, ST_GRID, WINDOWS, hydro_options, nearest_st, preset_labels,
-                      preset_of, settings_label, st_label)
+from .choices import (CONTACT_CHOICES, SPEEDS, ST_GRID, WINDOWS, hydro_options, nearest_st,
+                      preset_labels, preset_of, settings_label, st_label)
 from .plots import KymographPlot, SpectrumPlot
 from .rendering import encode_png
 
@@ -105,6 +105,9 @@ class Controls:
         self.hydro = w.Select(label="Hydrodynamics (restarts)", options=levels,
                               value=choice if choice in levels else levels[-1])
         self.wall = w.Checkbox(label="wall of fixed spheres (restarts)", value=params.wall)
+        self.contact = w.Select(label="Contacts (restarts)", options=list(CONTACT_CHOICES),
+                                value=next(k for k, v in CONTACT_CHOICES.items()
+                                           if v == params.contact))
         self.seed = w.IntInput(label="seed (restarts)", value=params.seed, start=0, step=1)
         self.pause = w.Button(label="Pause", color="primary", css_classes=["gv-pause"])
         self.reset = w.Button(label="Reset", color="default", css_classes=["gv-reset"])
@@ -141,8 +144,8 @@ class Controls:
                                          styles={"font-size": "13px"})
         # full-width inputs: at their default 300 px they overflow the
         # 280 px sidebar and are cut at its edge
-        for wd in (self.preset, self.st, self.n, self.hydro, self.seed, self.speed,
-                   self.window, self.save_path, self.open_path, self.upload):
+        for wd in (self.preset, self.st, self.n, self.hydro, self.contact, self.seed,
+                   self.speed, self.window, self.save_path, self.open_path, self.upload):
             wd.sizing_mode = "stretch_width"
             wd.width = None
 
@@ -251,7 +254,8 @@ def build_template(controls, panels):
     c = controls
     sim_box = pn.Column(
         pn.pane.Markdown("#### Simulation", margin=(0, 5)),
-        c.preset, c.st, c.n, c.hydro, c.wall, c.seed, c.speed, pn.Row(c.pause, c.reset),
+        c.preset, c.st, c.n, c.hydro, c.contact, c.wall, c.seed, c.speed,
+        pn.Row(c.pause, c.reset),
         sizing_mode="stretch_width")
     view_box = pn.Column(pn.pane.Markdown("#### View", margin=(0, 5)),
                          c.color, c.window, sizing_mode="stretch_width")

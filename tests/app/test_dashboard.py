@@ -204,3 +204,17 @@ def test_history_sets_the_samples_a_tab_keeps():
     finally:
         d.close()
     assert Dashboard(args=dict(ARGS)).history == 2 ** 17
+
+
+def test_contact_menu_restarts_with_the_papers_stepping(dash):
+    from app.choices import CONTACT_CHOICES
+
+    assert list(CONTACT_CHOICES.values()) == list(__import__("sim").CONTACT_MODES)
+    assert CONTACT_CHOICES[dash.controls.contact.value] == "exact"  # the default
+    pump(dash, lambda: readout(dash, "gv-status") == "running", what="running")
+    gen = dash.session.buffer.latest().generation
+    dash.controls.contact.value = next(k for k, v in CONTACT_CHOICES.items() if v == "paper")
+    pump(dash, lambda: dash.session.buffer.latest().generation == gen + 1
+         and dash.session.buffer.latest().params.contact == "paper", what="restart, paper")
+    assert "paper's stepping" in readout(dash, "gv-hydro-u")
+    assert dash.session.buffer.latest().params.hydro == "none"  # the rest is kept
