@@ -425,8 +425,9 @@ def a_frozen_paper_records(analyses_by_dt):
         ``overlap_median`` (median depth of the overlapping pair-steps of all
         seeds together, a, to a tenth of a decade:
         :func:`sim.overlap.overlap_median`), ``overlap_pair_steps`` (their
-        number) and ``overlap_histogram`` (counts summed over the seeds,
-        with the edges).
+        number), ``overlap_histogram`` (counts summed over the seeds,
+        with the edges) and ``seeds_frozen`` (seeds that alone meet all
+        three conditions of :func:`frozen_verdict`).
     """
     from sim.overlap import overlap_median
 
@@ -442,7 +443,11 @@ def a_frozen_paper_records(analyses_by_dt):
         extra = {"overlap_max": max(o["max"] for o in ov),
                  "overlap_median": overlap_median(counts, edges) if n_tot else 0.0,
                  "overlap_pair_steps": n_tot,
-                 "overlap_histogram": {"edges": edges, "counts": counts}}
+                 "overlap_histogram": {"edges": edges, "counts": counts},
+                 "seeds_frozen": sum(frozen_verdict(a["largest_cluster_fraction"],
+                                                    a["internal_motion"],
+                                                    math.isinf(a["cluster_lifetime"]))[0]
+                                     == "holds" for a in an)}
         note = (f"Paper stepping at dt = {float(dt):g} (every step end of the whole runs): "
                 f"deepest overlap {extra['overlap_max']:.3g} a, median "
                 f"{extra['overlap_median']:.3g} a over {n_tot} overlapping pair-steps.")
@@ -488,7 +493,8 @@ def a_frozen_paper_record(dt_records):
     err = {m: {key[r.dt]: r.error[m] for r in recs} for m in ours}
     ours["overlap_max"] = {key[r.dt]: r.extra["overlap_max"] for r in recs}
     err["overlap_max"] = {key[r.dt]: None for r in recs}
-    per = "; ".join(f"dt {key[r.dt]}: {r.verdict} (fraction "
+    per = "; ".join(f"dt {key[r.dt]}: {r.verdict}, {r.extra['seeds_frozen']} of {r.seeds} "
+                    f"seeds frozen (fraction "
                     f"{r.ours['largest_cluster_fraction']:.3g}, motion "
                     f"{r.ours['internal_motion']:.3g}, deepest overlap "
                     f"{r.extra['overlap_max']:.3g} a, median {r.extra['overlap_median']:.3g} a)"

@@ -127,6 +127,7 @@ def test_a_frozen_paper_scan_records():
     assert d["dt"] == 0.5 and d["overlap_max"] == 0.3
     assert d["overlap_histogram"]["counts"] == [3, 9]  # summed over the 3 seeds
     assert d["overlap_pair_steps"] == 12
+    assert d["seeds_frozen"] == 3 and recs[0].extra["seeds_frozen"] == 0
     # the median pair-step lies in the bin [1e-2, 1e-1): its geometric centre
     assert d["overlap_median"] == pytest.approx(math.sqrt(1e-3))
     assert recs[0].extra["overlap_median"] == pytest.approx(math.sqrt(1e-5))
@@ -141,7 +142,7 @@ def test_a_frozen_paper_scan_records():
                                                      "0.5": pytest.approx(0.9)}
     assert d["ours"]["overlap_max"] == {"0.05": 0.01, "0.5": 0.3}
     assert d["settings"]["dt"] == [0.05, 0.5] and len(d["settings"]["files"]) == 6
-    assert "dt 0.5: holds" in top.notes
+    assert "dt 0.5: holds, 3 of 3 seeds frozen" in top.notes
     assert a_frozen_paper_record(recs[:1]).verdict == "fails"
     with pytest.raises(ValueError, match="dt_records is empty"):
         a_frozen_paper_record([])
