@@ -222,7 +222,14 @@ class SimParams:
         return cls(**kw)
 
     def replace(self, **changes):
-        """A copy with ``changes`` applied (validated again)."""
+        """A copy with ``changes`` applied (validated again).
+
+        A change of ``contact`` without ``gap_min`` takes the new mode's gap
+        floor when the old one was the old mode's default.
+        """
+        if ("contact" in changes and "gap_min" not in changes
+                and self.gap_min == DEFAULT_GAP_MIN[self.contact]):
+            changes["gap_min"] = None
         return replace(self, **changes)
 
     def to_dict(self):

@@ -44,6 +44,10 @@ def test_contact_defaults_to_exact_and_sets_the_gap_floor():
     assert p.gap_min == PAPER_GAP == 1e-10  # the author's max(r, 2.0000000001)
     assert SimParams(contact="paper", gap_min=1e-6).gap_min == 1e-6  # given: kept
     assert SimParams.from_dict(p.to_dict()) == p
+    # a change of mode moves a default floor along, and keeps a chosen one
+    assert SimParams().replace(contact="paper") == p
+    assert p.replace(contact="exact") == SimParams()
+    assert SimParams(gap_min=1e-8).replace(contact="paper").gap_min == 1e-8
     old = {k: v for k, v in SimParams().to_dict().items() if k != "contact"}
     assert SimParams.from_dict(old) == SimParams()  # stored before the field existed
 
