@@ -114,7 +114,11 @@ class SimParams:
         forward Euler with no contact handling, at St' > 0 the exact
         relaxation then velocity-only impulses on overlapping approaching
         pairs; overlap is allowed and its depth recorded. ``rest_speed``
-        has no effect there.
+        has no effect there. The pipe path's iterative solve
+        (``hydro_method="pipe"``, chosen by "auto" from 200 spheres with
+        "sd") does not converge at the paper's gap floor once pairs
+        overlap (measured: N = 200 in 6 x 2 x 533 at dt = 1, a HydroError
+        after one step; it runs with ``gap_min=1e-6``); the dense path does.
     """
 
     st: float = 10.0
