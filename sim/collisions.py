@@ -981,7 +981,9 @@ def _lcp_direct(v, rows, pi, pj, pnx, pnz, pb, lam, tol, flags, bit):
         c = rows[q]
         lam[c] = max(0.0, x[q])
         _push(v, pi[c], pj[c], pnx[c], pnz[c], lam[c])
-        if lam[c] > 0.0:
+        # the next solve starts where this one ended (its solution, or the
+        # last guess of an unfinished one, which then goes on from there)
+        if (lam[c] > 0.0) if ok else active[q]:
             flags[c] |= 1 << bit
         else:
             flags[c] &= ~(1 << bit)
