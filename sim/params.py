@@ -103,22 +103,12 @@ class SimParams:
         it, or the second contact of a pair within one step, rests: its
         normal relative velocity is held at zero while the pair is pressed
         together, and released as soon as the motion would separate it
-        (:mod:`sim.collisions`). Off by default: in clusters of tens of
-        spheres the resting projection (projected Gauss-Seidel) does not yet
-        converge, and resting pairs it leaves approaching chatter into the
-        event cap; 0.01 holds pairs and small clusters (tested).
-    contact : {"exact", "paper"}
-        How contacts are stepped. "exact" (default): the event-driven
-        sweep of :mod:`sim.collisions`, no overlap ever. "paper": the
-        stepping of the author's own code (:mod:`sim.overlap`): at St' = 0
-        forward Euler with no contact handling, at St' > 0 the exact
-        relaxation then velocity-only impulses on overlapping approaching
-        pairs; overlap is allowed and its depth recorded. ``rest_speed``
-        has no effect there. The pipe path's iterative solve
-        (``hydro_method="pipe"``, chosen by "auto" from 200 spheres with
-        "sd") does not converge at the paper's gap floor once pairs
-        overlap (measured: N = 200 in 6 x 2 x 533 at dt = 1, a HydroError
-        after one step; it runs with ``gap_min=1e-6``); the dense path does.
+        (:mod:`sim.collisions`). Default 0.01, measured: Table II's
+        quantities for runs (b)-(d) (5 seeds) move by at most 0.97 combined
+        errors from those of rest_speed 0 (0.001: at most 1.07), while the
+        storms of dense clusters at St' = 10 and 1, N = 60, are gone (no
+        step at the event cap; the pure rule bounces a pressed pair ever
+        more often). St' = 0 and inf never rest.
     """
 
     st: float = 10.0
@@ -136,7 +126,7 @@ class SimParams:
     gap_min: float = None
     hydro_method: str = "auto"
     restitution: str = "elastic"
-    rest_speed: float = 0.0
+    rest_speed: float = 0.01
     contact: str = "exact"
 
     def __post_init__(self):
@@ -252,4 +242,8 @@ class SimParams:
         extra = set(d) - names
         if extra:
             raise ValueError(f"unknown SimParams fields: {sorted(extra)}")
+        if "rest_speed" not in d:
+            # stored before resting existed: those runs ran without it (the
+            # default became 0.01 later)
+            d = {**d, "rest_speed": 0.0}
         return cls(**{k: (tuple(v) if k == "box" else v) for k, v in d.items()})

@@ -74,7 +74,8 @@ VERDICTS = ("holds", "fails", "partly")
 #: Every claim id, in the order of the table (the dt scan adds ids
 #: ``a_frozen_paper_dt<dt>``).
 CLAIM_IDS = ("a_frozen_exact", "a_frozen_paper", "bc_broad", "n60_frozen", "d_unsteady",
-             "wall_larger_st", "uniform_unstable", "kinematic_wave")
+             "wall_larger_st", "uniform_unstable", "restitution_b", "restitution_c",
+             "kinematic_wave")
 
 #: The paper's words for each claim (Ichiki 1995, LaTeX markup removed).
 PAPER_WORDS = {
@@ -1040,6 +1041,8 @@ CLAIM_RUNS = {
     "wall_larger_st": ("wall_st10", "b", "st30", "c", "st300", "st1000"),
     "uniform_unstable": ("a", "b", "c", "d", "e"),
     "kinematic_wave": ("a", "b", "c", "d"),
+    "n60_frozen": ("d", "b", "n45_st10", "n60_st10", "n60_st0"),
+    "restitution": ("b", "c", "b_wet", "c_wet"),
 }
 
 
@@ -1096,10 +1099,18 @@ def plan_claim_runs(out_dir, seeds=3, hydro="sd", dt=None, first_seed=0, claims=
     over = {"hydro": hydro} | ({} if dt is None else {"dt": dt})
     extra.update({f"a_paper_dt{d:g}": dict(st=0.0, n=30, dt=d, contact="paper")
                   for d in PAPER_DT_SCAN})
+    # N = 45 and 60 at St' = 10 (N = 15 and 30 are runs (d) and (b)), and St' = 0 at N = 60
+    extra.update({"n45_st10": dict(st=10.0, n=45), "n60_st10": dict(st=10.0, n=60),
+                  "n60_st0": dict(st=0.0, n=60)})
+    # runs (b) and (c) with the wet restitution (their elastic twins are (b) and (c))
+    extra.update({f"{lab}_wet": dict(st=SimParams.preset(lab).st, n=SimParams.preset(lab).n,
+                                     restitution="wet") for lab in "bc"})
     for label, kw in extra.items():
         for seed in range(int(first_seed), int(first_seed) + int(seeds)):
             p = SimParams(seed=seed, **({**over, **kw}))
-            name = f"{label.split('_dt')[0]}_{p.hydro}_dt{p.dt:g}_seed{seed}.h5"
+            rest = (f"_rest{p.rest_speed:g}" if p.rest_speed > 0 and 0.0 < p.st < math.inf
+                    else "")
+            name = f"{label.split('_dt')[0]}_{p.hydro}_dt{p.dt:g}{rest}_seed{seed}.h5"
             specs.setdefault(label, []).append(RunSpec(label, seed, p,
                                                        os.path.join(out_dir, name)))
     return {k: v for k, v in specs.items() if k in wanted}
@@ -1109,6 +1120,15 @@ def _measure_window(t_end):
     """Start of the measured window: after the transient allowance, or half the run."""
     from granviz.paper.table1 import TRANSIENT_ALLOWANCE
     return TRANSIENT_ALLOWANCE if t_end >= 2 * TRANSIENT_ALLOWANCE else 0.5 * t_end
+
+
+def _is_st_label(label):
+    """Whether a run label is one of the wall claim's St' scan (``st<St'>``)."""
+    try:
+        float(label[2:])
+    except ValueError:
+        return False
+    return label.startswith("st")
 
 
 def build_records(specs, t_end, curve, baseline_seeds=64, sweep=None):
@@ -1158,16 +1178,25 @@ def build_records(specs, t_end, curve, baseline_seeds=64, sweep=None):
         records.extend(scan)
     if have("bc_broad"):
         records.append(bc_broad_record(an["a"], an["b"], an["c"], baselines[30]))
+    if have("n60_frozen"):
+        by_n = {15: an["d"], 30: an["b"], 45: an["n45_st10"], 60: an["n60_st10"]}
+        records.append(n60_frozen_record(by_n, st0=an["n60_st0"]))
     if have("d_unsteady"):
         records.append(d_unsteady_record(an["d"], an["b"],
                                          baselines[int(an["d"][0]["params"].n)]))
     if have("wall_larger_st"):
         scan = {10.0: an["b"], 100.0: an["c"]}
-        scan.update({float(k[2:]): g for k, g in an.items() if k.startswith("st")})
+        scan.update({float(k[2:]): g for k, g in an.items() if _is_st_label(k)})
         records.append(wall_larger_st_record(an["wall_st10"], scan))
     if have("uniform_unstable"):
         records.append(uniform_unstable_record({k: an[k] for k in "abcde"}, baselines))
-    vc_runs = {k: g for k, g in an.items() if k in "abcd" or k.startswith("st")}
+    if have("restitution"):
+        from granviz.paper.restitution import records as restitution_records
+        from granviz.paper.table2 import analyze_run
+        t2 = {(lab, rule): [analyze_run(s.path) for s in specs[lab + suffix]]
+              for lab in "bc" for rule, suffix in (("elastic", ""), ("wet", "_wet"))}
+        records.extend(Claim(**r) for r in restitution_records(t2))
+    vc_runs = {k: g for k, g in an.items() if k in "abcd" or _is_st_label(k)}
     if vc_runs:
         records.append(kinematic_wave_record(curve, vc_runs, sweep=sweep))
     return records, an

@@ -20,16 +20,10 @@ RULES = ("elastic", "wet")
 RUNS = ("b", "c")
 
 
-#: resting threshold of the wet runs, U0: without resting the wet rule's
-#: near-zero rebounds chatter into the event cap (assets/restitution.md)
-WET_REST_SPEED = 0.01
-
-
-def plan(out_dir, runs=RUNS, seeds=3, hydro="sd", rules=RULES, wet_rest_speed=WET_REST_SPEED):
+def plan(out_dir, runs=RUNS, seeds=3, hydro="sd", rules=RULES, rest_speed=None):
     """RunSpecs of every run x rule x seed, files ``<run>_<rule>_seed<k>.h5`` in out_dir.
 
-    The elastic runs are the paper's (no resting); the wet runs rest at
-    ``wet_rest_speed``.
+    Both rules rest at ``rest_speed`` (default: SimParams' own).
     """
     from sim import SimParams
 
@@ -41,8 +35,8 @@ def plan(out_dir, runs=RUNS, seeds=3, hydro="sd", rules=RULES, wet_rest_speed=WE
     for label in runs:
         for rule in rules:
             for seed in range(int(seeds)):
-                p = SimParams.preset(label, seed=seed, hydro=hydro, restitution=rule,
-                                     rest_speed=wet_rest_speed if rule == "wet" else 0.0)
+                over = {} if rest_speed is None else {"rest_speed": rest_speed}
+                p = SimParams.preset(label, seed=seed, hydro=hydro, restitution=rule, **over)
                 path = os.path.join(os.fspath(out_dir), f"{label}_{rule}_{hydro}_seed{seed}.h5")
                 specs.append(RunSpec(f"{label}_{rule}", seed, p, path))
     return specs
@@ -55,6 +49,20 @@ def _mean_err(values):
         return math.nan, math.nan
     err = float(v.std(ddof=1) / math.sqrt(v.size)) if v.size >= 2 else math.nan
     return float(v.mean()), err
+
+
+def _settings_of(results):
+    """Run settings of one group of analysed runs (for the record's ``settings``)."""
+    out = {}
+    for r in results:
+        p = r.get("params") if isinstance(r, dict) else None
+        if p is not None:
+            d = p.to_dict() if hasattr(p, "to_dict") else dict(p)
+            out = {k: d[k] for k in ("st", "n", "box", "hydro", "dt", "restitution",
+                                     "rest_speed") if k in d}
+            break
+    out["files"] = [r.get("path") for r in results if isinstance(r, dict) and r.get("path")]
+    return out
 
 
 def records(analyses, runs=RUNS, seeds=None):
@@ -92,11 +100,13 @@ def records(analyses, runs=RUNS, seeds=None):
                      f"the wet restitution e = exp(-35 / St_impact)",
             "metric": "V_c (U0) and alpha, mean over seeds; error: standard error over seeds",
             "paper": paper, "ours": ours, "error": error, "seeds": int(n),
-            "verdict": ("the wet rule moves " + " and ".join(moved) + " beyond 2 errors")
-                       if moved else "the wet rule changes neither beyond 2 errors",
-            "notes": "elastic is the paper's rule; wet (Legendre et al. 2006, Gondret et al. "
-                     f"2002) is not in the paper, and its runs rest at rest_speed = "
-                     f"{WET_REST_SPEED:g} U0",
+            # the claim: run (label)'s V_c and alpha do not hang on the contact rule
+            "verdict": "holds" if not moved else "partly" if len(moved) == 1 else "fails",
+            "notes": ("the wet rule moves " + " and ".join(moved) + " beyond 2 combined errors"
+                      if moved else "the wet rule moves neither beyond 2 combined errors")
+                     + "; elastic is the paper's rule, wet (Legendre et al. 2006, Gondret et "
+                     "al. 2002) is not in the paper; both at the default resting threshold",
+            "settings": {rule: _settings_of(analyses[(label, rule)]) for rule in RULES},
         })
     return out
 

@@ -64,7 +64,9 @@ def test_parameters_stored_before_the_contact_fields_take_their_defaults():
     assert SimParams.from_dict(p.to_dict()) == p
     old = {k: v for k, v in p.to_dict().items() if k not in ("restitution", "rest_speed")}
     q = SimParams.from_dict(old)
+    # such runs ran without resting, whatever the default is now
     assert q.restitution == "elastic" and q.rest_speed == 0.0
+    assert SimParams().rest_speed == 0.01
 
 
 def test_bad_st_change_between_steps_is_refused():

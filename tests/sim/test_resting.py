@@ -286,3 +286,17 @@ def test_pressed_triangular_packing_rests_without_a_storm():
     # the packing settles nearly as one (measured spread 4e-5 to 8e-5 U0;
     # without resting 2e-3 to 2e-2)
     assert np.ptp(v[:, 1]) < 1e-3
+
+
+@pytest.mark.parametrize("label", ["a", "e"])
+def test_resting_threshold_does_not_touch_st0_and_ballistic_runs(label):
+    # resting acts at finite St' > 0 only: runs (a) (St' = 0) and (e)
+    # (St' = inf) are bitwise those without it
+    runs = [Simulation(SimParams.preset(label, seed=3, hydro="rpy", rest_speed=u))
+            for u in (0.0, 0.01)]
+    for s in runs:
+        s.step(300)
+    assert np.array_equal(runs[0].positions, runs[1].positions)
+    assert np.array_equal(runs[0].velocities, runs[1].velocities)
+    assert runs[1].n_rest_events == 0
+

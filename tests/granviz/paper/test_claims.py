@@ -315,8 +315,9 @@ def test_reproduce_claims_command_on_tiny_runs(tmp_path):
     data = json.loads((out / "claims.json").read_text())
     ids = [r["id"] for r in data]
     paper_ids = [f"a_frozen_paper_dt{dt:g}" for dt in (0.05, 0.1, 0.3, 0.5, 1.0)]
-    assert ids == ["a_frozen_exact", "a_frozen_paper", *paper_ids, "bc_broad", "d_unsteady",
-                   "wall_larger_st", "uniform_unstable", "kinematic_wave"]
+    assert ids == ["a_frozen_exact", "a_frozen_paper", *paper_ids, "bc_broad", "n60_frozen",
+                   "d_unsteady", "wall_larger_st", "uniform_unstable", "restitution_b",
+                   "restitution_c", "kinematic_wave"]
     for r in data:
         assert set(r) >= {"id", "claim", "metric", "paper", "ours", "error", "seeds",
                           "verdict", "notes", "settings"}
@@ -331,9 +332,9 @@ def test_reproduce_claims_command_on_tiny_runs(tmp_path):
     assert len(srcs) == 4  # Figs. 1, 2 and the two claims figures
     assert base64.b64decode(srcs[-1].split(",", 1)[1]).startswith(b"\x89PNG")
     h5 = sorted(p for p in os.listdir(out) if p.endswith(".h5"))
-    # (a)-(e), St' 30, 300, 1000, the wall and (a) with the paper's stepping at 5 dt,
-    # 3 seeds each
-    assert len(h5) == 42
+    # (a)-(e), St' 30, 300, 1000, the wall, (a) with the paper's stepping at 5 dt,
+    # St' = 10 at N = 45 and 60, St' = 0 at N = 60, and (b), (c) wet: 3 seeds each
+    assert len(h5) == 57
     paper = data[ids.index("a_frozen_paper_dt1")]
     assert paper["settings"]["contact"] == "paper" and paper["settings"]["dt"] == 1.0
     assert paper["overlap_max"] > 0.0  # far field only: Euler steps overlap freely
@@ -357,8 +358,12 @@ def test_plan_claim_runs_shares_the_reproduce_files_and_selects_by_claim(tmp_pat
 
     specs = plan_claim_runs(tmp_path, seeds=3)
     assert sorted(specs) == ["a", "a_paper_dt0.05", "a_paper_dt0.1", "a_paper_dt0.3",
-                             "a_paper_dt0.5", "a_paper_dt1", "b", "c", "d", "e", "st1000",
-                             "st30", "st300", "wall_st10"]
+                             "a_paper_dt0.5", "a_paper_dt1", "b", "b_wet", "c", "c_wet", "d",
+                             "e", "n45_st10", "n60_st0", "n60_st10", "st1000", "st30", "st300",
+                             "wall_st10"]
+    assert [(s.params.st, s.params.n, s.params.restitution) for s in specs["c_wet"]] == [
+        (100.0, 30, "wet")] * 3  # Table I (c), wet
+    assert os.path.basename(specs["n60_st10"][0].path) == "n60_st10_sd_dt0.1_rest0.01_seed0.h5"
     scan = specs["a_paper_dt0.5"]
     assert [s.params for s in scan] == [SimParams.preset("a", seed=k, dt=0.5, contact="paper")
                                         for k in range(3)]
@@ -369,14 +374,16 @@ def test_plan_claim_runs_shares_the_reproduce_files_and_selects_by_claim(tmp_pat
     assert [s.path for s in specs["b"]] == [s.path for s in plan_runs(tmp_path, "b", seeds=3)]
     assert all(s.params.wall and s.params.st == 10.0 for s in specs["wall_st10"])
     assert sorted(plan_claim_runs(tmp_path, claims=["d_unsteady"])) == ["b", "d"]
+    assert sorted(plan_claim_runs(tmp_path, claims=["n60_frozen"])) == [
+        "b", "d", "n45_st10", "n60_st0", "n60_st10"]
     with pytest.raises(ValueError, match="claims must be among"):
-        plan_claim_runs(tmp_path, claims=["n60_frozen"])
+        plan_claim_runs(tmp_path, claims=["n61_frozen"])
 
 
 def test_reproduce_claims_refuses_an_unknown_claim(tmp_path, capsys):
     from granviz import cli
 
-    assert cli.main(["reproduce", "--out", str(tmp_path), "--claims", "n60_frozen"]) == 2
+    assert cli.main(["reproduce", "--out", str(tmp_path), "--claims", "n61_frozen"]) == 2
     assert "--claims must name claims among" in capsys.readouterr().err
     assert not os.listdir(tmp_path)  # refused before any run
 

@@ -15,11 +15,13 @@ def test_records_compare_the_rules_over_seeds():
     (r,) = records(an, runs=("b",))
     assert r["id"] == "restitution_b" and r["seeds"] == 3
     assert set(r) == {"id", "claim", "metric", "paper", "ours", "error", "seeds", "verdict",
-                      "notes"}
+                      "notes", "settings"}
     assert r["ours"]["V_c_elastic"] == pytest.approx(0.11)
     assert r["error"]["V_c_elastic"] == pytest.approx(0.01 / math.sqrt(3))
     assert r["ours"]["V_c_wet_minus_elastic"] == pytest.approx(0.10)
-    assert "V_c" in r["verdict"] and "alpha" not in r["verdict"]
+    # V_c moves (0.10 against errors of 0.006), alpha does not: one of two
+    assert r["verdict"] == "partly"
+    assert "moves V_c beyond" in r["notes"] and "alpha" not in r["notes"].split(";")[0]
     assert r["paper"]["V_c"] == 0.12  # Ichiki (1995) Table II, run (b)
 
 
