@@ -12,13 +12,17 @@ from dataclasses import dataclass, fields, replace
 HYDRO_LEVELS = ("none", "rpy", "sd")
 RESTITUTION_RULES = ("elastic", "wet")
 
-#: Paper runs of Ichiki (1995), Table I: (St', N). All in a 6 x 2 x 80 cell.
+#: Paper runs of Ichiki (1995), Table I: (St', N), all in a 6 x 2 x 80 cell;
+#: then run (b) in longer pipes (entries with their own "box").
 PRESETS = {
     "a": {"st": 0.0, "n": 30},
     "b": {"st": 10.0, "n": 30},
     "c": {"st": 100.0, "n": 30},
     "d": {"st": 10.0, "n": 15},
     "e": {"st": math.inf, "n": 30},
+    # long pipes at the paper's density N = 0.375 Lz, St' as in run (b)
+    "b320": {"st": 10.0, "n": 120, "box": (6.0, 2.0, 320.0)},
+    "b1280": {"st": 10.0, "n": 480, "box": (6.0, 2.0, 1280.0)},
 }
 
 
@@ -194,7 +198,7 @@ class SimParams:
 
     @classmethod
     def preset(cls, name, **overrides):
-        """Parameters of paper run ``name`` in {"a", ..., "e"} (Table I)."""
+        """Parameters of preset ``name``: paper run "a" ... "e" (Table I), or a long pipe."""
         if name not in PRESETS:
             raise ValueError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}")
         kw = dict(PRESETS[name])
