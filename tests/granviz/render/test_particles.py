@@ -12,7 +12,11 @@ import pytest
 
 from granviz.render.particles import (
     ParticleRenderer,
+    best_layout,
+    column_copies,
+    column_layout,
     local_density,
+    picture_size,
     render_particles_image,
     sphere_glyphs,
 )
@@ -326,3 +330,105 @@ def test_density_colouring_and_one_shot_image():
     with pytest.raises(RuntimeError, match="closed"):
         r.render(pos)
     r.close()   # idempotent
+
+
+# -- long pipes in columns -----------------------------------------------------
+
+LONG = (6.0, 2.0, 1280.0)
+#: The dashboard's particle panel: 576 px high, at most 240 px wide (app.widgets).
+PANEL_H, PANEL_MAX_W = 576, 240
+
+
+def test_long_pipes_are_drawn_in_the_columns_that_show_spheres_largest():
+    assert best_layout(BOX, (200, PANEL_H)).n_columns == 1          # the paper's cell
+    lay = best_layout(LONG, picture_size(LONG, PANEL_H, 200, PANEL_MAX_W))
+    assert (lay.n_columns, lay.height, lay.gap, lay.pitch) == (8, 160.0, 3.0, 9.0)
+    short = (6.0, 2.0, 320.0)
+    lay4 = best_layout(short, picture_size(short, PANEL_H, 200, PANEL_MAX_W))
+    assert (lay4.n_columns, lay4.height) == (4, 80.0)
+    w, h = picture_size(LONG, PANEL_H, 200, PANEL_MAX_W)
+    assert h == PANEL_H and 200 <= w <= PANEL_MAX_W
+    # one column asks for nothing wider than it was given
+    assert picture_size(BOX, PANEL_H, 200, PANEL_MAX_W) == (200, PANEL_H)
+    with pytest.raises(ValueError, match="n_columns"):
+        column_layout(LONG, 0)
+
+
+def test_every_sphere_is_placed_once_in_its_column_at_its_offset():
+    lay = column_layout(LONG, 8)
+    rng = np.random.default_rng(3)
+    x, z = rng.uniform(0, 6, 480), rng.uniform(0, 1280, 480)
+    z[:4] = [0.0, 159.999, 160.0, 1279.999]                          # column edges
+    # unwrapped input (a few periods off) is placed like the wrapped one
+    pos = monolayer(x + 6.0 * rng.integers(-2, 3, 480), z + 1280.0 * rng.integers(-2, 3, 480))
+    drawn, col = lay.place(pos)
+    assert drawn.shape == (480, 3) and col.shape == (480,)
+    for i in range(480):
+        # brute force: the one column whose z range holds the sphere
+        hits = [k for k in range(8) if k * 160.0 <= z[i] < (k + 1) * 160.0]
+        assert hits == [col[i]]
+        assert drawn[i, 2] == pytest.approx(z[i] - 160.0 * col[i], abs=1e-9)
+        assert drawn[i, 0] == pytest.approx(x[i] + 9.0 * col[i], abs=1e-9)
+    assert np.all((drawn[:, 2] >= 0) & (drawn[:, 2] < 160.0))
+    assert list(col[:4]) == [0, 0, 1, 7]
+    # column_copies starts with exactly these placements, one per sphere, in order
+    d2, owner, col2 = column_copies(pos, LONG, 1.0, lay)
+    np.testing.assert_allclose(d2[:480], drawn, atol=1e-9)
+    assert np.array_equal(owner[:480], np.arange(480)) and np.array_equal(col2[:480], col)
+    assert np.all(np.bincount(owner, minlength=480) >= 1)
+
+
+def test_spheres_at_column_edges_continue_in_the_neighbouring_column():
+    lay = column_layout(LONG, 8)
+    pos = monolayer([3.0, 3.0, 3.0, 0.4], [80.0, 160.5, 1279.5, 500.0])
+    drawn, owner, col = column_copies(pos, LONG, 1.0, lay)
+    copies = {i: sorted(zip(col[owner == i].tolist(), np.round(drawn[owner == i], 6)[:, [0, 2]]
+                              .tolist())) for i in range(4)}
+    # mid-column: drawn once
+    assert copies[0] == [(0, [3.0, 80.0])]
+    # just above the edge z = 160: column 1 at its bottom, and its lower half
+    # at the top of column 0 (to be cut at z' = 160 there)
+    assert copies[1] == [(0, [3.0, 160.5]), (1, [12.0, 0.5])]
+    # just below Lz: top of the last column, and across the period at the
+    # bottom of the first one
+    assert copies[2] == [(0, [3.0, -0.5]), (7, [66.0, 159.5])]
+    # across the x face: its image on the other side of its own column (3)
+    assert copies[3] == [(3, [27.4, 20.0]), (3, [33.4, 20.0])]
+    # glyphs: each copy cut to its own column's rectangle
+    mesh = sphere_glyphs(pos, resolution=8, box=LONG, layout=lay)
+    per = sphere_glyphs(monolayer(3.0, 40.0), resolution=8).n_points
+    pts = np.asarray(mesh.points).reshape(len(col), per, 3)
+    x0 = 9.0 * col[:, None]
+    assert np.all((pts[..., 0] >= x0 - 1e-9) & (pts[..., 0] <= x0 + 6.0 + 1e-9))
+    assert np.all((pts[..., 2] >= -1e-9) & (pts[..., 2] <= 160.0 + 1e-9))
+    with pytest.raises(ValueError, match="layout"):
+        sphere_glyphs(pos, layout=lay)
+
+
+def test_long_pipe_picture_puts_each_sphere_in_its_column_and_labels_them():
+    size = picture_size(LONG, PANEL_H, 200, PANEL_MAX_W)
+    r = ParticleRenderer(LONG, window_size=size)
+    try:
+        assert r.layout.n_columns == 8 and r.resolution == 8      # spheres ~6 px across
+        assert r.column_labels[:4] == ["0", "160", "160", "320"]
+        assert r.column_labels[-1] == "1280"
+        # the columns lie inside the picture, side by side, left to right in z
+        _, left = r.world_to_pixel(0.0, 80.0)
+        _, right = r.world_to_pixel(6.0, 1200.0)
+        assert 0 < left < right < size[0]
+        for z in (5.0, 475.0, 1000.0, 1275.0):
+            img = r.render(monolayer(3.0, z), np.array([[0.0, 0.0, -0.5]]))
+            assert img.shape == (PANEL_H, size[0], 3)
+            k = int(z // 160.0)
+            row, col = centroid(colored(img[:PANEL_H - 60]))          # above the colour bar
+            exp_row, exp_col = r.world_to_pixel(3.0, z)
+            assert abs(row - exp_row) < 2 and abs(col - exp_col) < 2
+            # independent of world_to_pixel: column k's centre, z' = z - 160 k up from
+            # the columns' common bottom
+            _, c_left = r.world_to_pixel(0.0, 1.0)
+            bottom, _ = r.world_to_pixel(3.0, 0.0)
+            s = r.pixels_per_a
+            assert abs(col - (c_left + (9.0 * k + 3.0) * s)) < 2
+            assert abs(row - (bottom - (z - 160.0 * k) * s)) < 2
+    finally:
+        r.close()
