@@ -36,7 +36,7 @@ from granviz.runs.sampling import SamplingGrid
 #: The sampling grid whose rows the buffer holds by default (the paper's).
 _GRID = SamplingGrid()
 
-__all__ = ["Snapshot", "SnapshotBuffer", "History"]
+__all__ = ["Snapshot", "SnapshotBuffer", "History", "row_limit", "MIN_WIDE_ROWS"]
 
 #: Statuses a snapshot can carry.
 STATUSES = ("starting", "running", "paused", "error", "stopped")
@@ -65,6 +65,9 @@ class Snapshot:
         Simulated time, a/U0.
     step_count : int
     n_collisions : int
+    n_event_cap_hits : int
+        Steps that reached the simulation's cap on contact events
+        (``sim.Simulation.n_event_cap_hits``; 0 normally, shown always).
     positions, velocities : numpy.ndarray, shape (N, 3)
         Copies; units a and U0.
     wall_positions : numpy.ndarray, shape (M, 3)
@@ -97,6 +100,7 @@ class Snapshot:
     time: float = 0.0
     step_count: int = 0
     n_collisions: int = 0
+    n_event_cap_hits: int = 0
     positions: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)), repr=False)
     velocities: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)), repr=False)
     wall_positions: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)), repr=False)
@@ -194,6 +198,32 @@ class History:
         self.n_dropped = 0
 
 
+#: Fewest sample rows a history of wide rows keeps (:func:`row_limit`): two
+#: spectra of the paper's 16384 samples.
+MIN_WIDE_ROWS = 2 * 16384
+
+
+def _row_bytes(n_slabs, n_bins):
+    # index, step, time, v_bar, n_collisions (8 bytes each); slab, kymo (float32)
+    return 5 * 8 + 4 * (int(n_slabs) + int(n_bins))
+
+
+def row_limit(max_samples, n_slabs, n_bins):
+    """Sample rows a history of ``n_slabs`` slabs and ``n_bins`` bins keeps.
+
+    ``max_samples`` rows of the paper's grid (20 slabs, 80 bins) take as many
+    bytes as the returned number of these rows, but never fewer than
+    min(``max_samples``, :data:`MIN_WIDE_ROWS`); rows no wider than the
+    paper's keep ``max_samples``. E.g. 2**17 -> 32768 at Lz = 1280 (320
+    slabs, 320 bins).
+    """
+    m = int(max_samples)
+    ref, row = _row_bytes(_GRID.n_slabs, _GRID.n_bins), _row_bytes(n_slabs, n_bins)
+    if row <= ref:
+        return m
+    return max(min(m, MIN_WIDE_ROWS), (m * ref) // row)
+
+
 class SnapshotBuffer:
     """Latest snapshot plus run history, shared by one writer and many readers.
 
@@ -201,7 +231,10 @@ class SnapshotBuffer:
     ----------
     max_samples : int
         Most sample rows kept (default 2**17 = 131072, 39 000 a/U0 at
-        0.3 a/U0 per sample; its memory is stated in the README). When full, the oldest
+        0.3 a/U0 per sample; its memory is stated in the README) of the
+        paper's grid (20 slabs, 80 bins). A run with wider rows (a longer
+        pipe) keeps as many as fit the same bytes, but at least
+        :data:`MIN_WIDE_ROWS` (:func:`row_limit`). When full, the oldest
         quarter of the rows (and the frames before the first kept sample)
         is dropped; :attr:`History.n_dropped` counts them.
 
@@ -227,7 +260,8 @@ class SnapshotBuffer:
         """Start the history of a new run (drops the old one)."""
         with self._cond:
             self._generation = int(generation)
-            self._history = History(n, n_slabs, n_bins, max_samples=self.max_samples)
+            self._history = History(n, n_slabs, n_bins,
+                                    max_samples=row_limit(self.max_samples, n_slabs, n_bins))
             self._version += 1
             self._cond.notify_all()
 
@@ -252,10 +286,11 @@ class SnapshotBuffer:
             h = self._history
             if samples is not None:
                 m = len(samples["index"])
-                if h.samples.n + m > self.max_samples:
+                limit = h.samples.limit
+                if h.samples.n + m > limit:
                     # drop before appending, so the table never outgrows
-                    # max_samples; the rows kept are those of appending first
-                    k = h.samples.n + m - (3 * self.max_samples) // 4
+                    # its limit; the rows kept are those of appending first
+                    k = h.samples.n + m - (3 * limit) // 4
                     old = min(k, h.samples.n)
                     h.samples.drop_first(old)
                     if k > old:

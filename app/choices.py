@@ -3,8 +3,11 @@
 No Panel here: the menus' entries and how a choice becomes the
 :class:`sim.SimParams` of a run, testable without a server.
 
-- the paper presets: one menu entry per run of ``sim.PRESETS`` (Table I of
-  Ichiki 1995), labelled from its own St' and N (:func:`preset_labels`);
+- the presets: one menu entry per run of ``sim.PRESETS`` (Table I of
+  Ichiki 1995, then run (b) in longer pipes), labelled from its own St', N
+  and, for a long pipe, Lz (:func:`preset_labels`);
+- the largest N of the N slider in a cell (:func:`n_max`) and the
+  kymograph window a new run starts with (:func:`default_window`);
 - St' on a 1-2-5 log grid with 0 and inf at the ends (:data:`ST_GRID`);
 - the hydrodynamics menu: ``sim.HYDRO_LEVELS`` plus hooks that choose the
   settings for the user (:data:`HYDRO_CHOICES`; ``auto``, the default, is
@@ -28,11 +31,12 @@ import numpy as np
 
 import sim
 from sim import SimParams
+from sim.params import RESTITUTION_RULES
 
 __all__ = ["ST_GRID", "HYDRO_CHOICES", "DEFAULT_HYDRO_CHOICE", "WINDOWS", "SPEEDS",
-           "CUSTOM", "preset_labels", "preset_of", "st_label", "nearest_st", "settings_label",
-           "hydro_options", "resolve_hydro", "url_arg", "params_from_args", "ViewChoices",
-           "view_from_args"]
+           "CUSTOM", "preset_labels", "preset_of", "preset_box", "st_label", "nearest_st",
+           "settings_label", "hydro_options", "resolve_hydro", "url_arg", "params_from_args",
+           "ViewChoices", "view_from_args", "n_max", "default_window", "RESTITUTION_CHOICES"]
 
 #: St' choices of the slider: 0, a 1-2-5 log grid from 0.1 to 1000, inf.
 ST_GRID = [0.0] + [m * 10.0 ** e for e in range(-1, 3) for m in (1, 2, 5)] + [1000.0, math.inf]
@@ -51,8 +55,17 @@ DEFAULT_HYDRO_CHOICE = "auto"
 #: Kymograph windows, label -> a/U0 (None: the whole run in memory).
 WINDOWS = {"150 a/U0": 150.0, "300 a/U0": 300.0, "1000 a/U0": 1000.0,
            "3000 a/U0": 3000.0, "whole run": None}
-#: The window a new tab shows, a/U0.
+#: The window a new tab shows, a/U0 (in the paper's 80-a cell; see :func:`default_window`).
 DEFAULT_WINDOW = 1000.0
+#: The window of a pipe longer than 80 a, a/U0: z is drawn at full length
+#: on the same height, so a cluster's track (V_c ~ 0.1 U0) would lie almost
+#: flat in 1000 a/U0; 3000 a/U0 keeps it at 35-45 degrees at Lz = 320-1280.
+LONG_PIPE_WINDOW = 3000.0
+#: Largest N of the N slider per a of pipe: twice the paper's density
+#: (N = 0.375 Lz), i.e. 60 in the 80-a cell.
+N_MAX_PER_A = 0.75
+#: The restitution menu: ``sim`` contact rules (``SimParams.restitution``).
+RESTITUTION_CHOICES = list(RESTITUTION_RULES)
 #: Speed limits, label -> a/U0 per wall second (None: as fast as possible).
 SPEEDS = {"as fast as possible": None, "300 a/U0 per s": 300.0, "100 a/U0 per s": 100.0,
           "30 a/U0 per s": 30.0, "10 a/U0 per s": 10.0}
@@ -76,22 +89,44 @@ def st_label(st):
     return "∞" if math.isinf(st) else f"{st:g}"
 
 
+def preset_box(name):
+    """The cell (Lx, Ly, Lz) of preset ``name``: its own, or ``SimParams``' default."""
+    return tuple(float(b) for b in sim.PRESETS[name].get("box", SimParams().box))
+
+
 def preset_labels():
     """Menu label -> preset name, one per ``sim.PRESETS`` entry, then ``custom``.
 
-    E.g. ``"(b) St' = 10, N = 30": "b"``.
+    Shortest pipe first, by name within one length; a preset outside the
+    default cell names its Lz. E.g. ``"(b) St' = 10, N = 30": "b"``,
+    ``"(b1280) St' = 10, N = 480, Lz = 1280": "b1280"``.
     """
-    out = {f"({k}) St' = {st_label(p['st']).replace('∞', 'inf')}, N = {p['n']}": k
-           for k, p in sorted(sim.PRESETS.items())}
+    lz0 = SimParams().box[2]
+    out = {}
+    for k in sorted(sim.PRESETS, key=lambda k: (preset_box(k)[2], k)):
+        p, lz = sim.PRESETS[k], preset_box(k)[2]
+        label = f"({k}) St' = {st_label(p['st']).replace('∞', 'inf')}, N = {p['n']}"
+        out[label + ("" if lz == lz0 else f", Lz = {lz:g}")] = k
     out[CUSTOM] = CUSTOM
     return out
 
 
-def preset_of(st, n):
-    """The menu label of the preset with this St' and N, or ``custom``."""
+def preset_of(st, n, box=None):
+    """The menu label of the preset with this St', N and cell (default cell: None), or ``custom``."""
+    box = SimParams().box if box is None else tuple(float(b) for b in box)
     return next((label for label, k in preset_labels().items()
-                 if k != CUSTOM and sim.PRESETS[k]["st"] == st and sim.PRESETS[k]["n"] == n),
-                CUSTOM)
+                 if k != CUSTOM and sim.PRESETS[k]["st"] == st and sim.PRESETS[k]["n"] == n
+                 and preset_box(k) == box), CUSTOM)
+
+
+def n_max(box):
+    """Largest N of the N slider in the cell ``box``: :data:`N_MAX_PER_A` per a of Lz (>= 1)."""
+    return max(1, round(N_MAX_PER_A * float(box[2])))
+
+
+def default_window(lz):
+    """Kymograph window a new run in a pipe of height ``lz`` (a) starts with, a/U0."""
+    return DEFAULT_WINDOW if float(lz) <= 80.0 else LONG_PIPE_WINDOW
 
 
 def nearest_st(st):
@@ -149,8 +184,8 @@ def url_arg(args, name, default=None):
 def params_from_args(args, base=None):
     """First run's :class:`sim.SimParams` from URL arguments (``args``: name -> str).
 
-    ``preset`` (a-e) sets St' and N; ``st``, ``n``, ``hydro``, ``wall``,
-    ``seed`` override. Raises ValueError naming the argument on bad input.
+    ``preset`` (a name of ``sim.PRESETS``) sets St', N and the cell; ``st``,
+    ``n``, ``hydro``, ``wall``, ``seed``, ``restitution`` override. Raises ValueError naming the argument on bad input.
     """
     base = SimParams.preset("b") if base is None else base
     kw = {}
@@ -172,6 +207,9 @@ def params_from_args(args, base=None):
     wall = url_arg(args, "wall")
     if wall is not None:
         kw["wall"] = wall.lower() in ("1", "true", "yes", "on")
+    rule = url_arg(args, "restitution")
+    if rule is not None:
+        kw["restitution"] = rule  # SimParams names the choices if it is none of them
     params = base.replace(**kw)
     return resolve_hydro(params, hydro) if hydro in HYDRO_CHOICES else params
 
@@ -190,7 +228,8 @@ class ViewChoices:
         Build the first run but do not step it.
     color : {"speed", "density"}
     window : float or None
-        Kymograph window, a/U0 (None: the whole run).
+        Kymograph window, a/U0 (None: the whole run); without a URL
+        argument :func:`default_window` of the first run's pipe.
     run : str or None
         Run file on the server to replay at once.
     replay_t : float or None
@@ -221,6 +260,7 @@ def view_from_args(args, params):
     v.paused = url_arg(args, "paused", "0").lower() in ("1", "true", "yes")
     color = url_arg(args, "color", "speed")
     v.color = color if color in ("speed", "density") else "speed"
+    v.window = default_window(params.box[2])
     win = url_arg(args, "window")
     if win is not None:
         try:

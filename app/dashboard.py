@@ -20,9 +20,13 @@ What a person can do:
 - St' (slider on a 1-2-5 log grid with 0 and inf at the ends) applies live
   to the running simulation; the running spectrum restarts from that moment
   (a spectrum across a change of St' mixes two states);
-- N, hydrodynamic level, wall and seed restart the run from a new random
-  configuration (spheres are not added or removed live); so do the paper
-  presets and Reset;
+- N, hydrodynamic level, wall, seed and restitution restart the run from a
+  new random configuration (spheres are not added or removed live); so do
+  the presets and Reset. A preset sets the cell too (the long pipes of
+  ``sim.PRESETS``): the N slider's range and the kymograph window follow
+  the pipe's length (:func:`app.choices.n_max`,
+  :func:`app.choices.default_window`), and the particle panel draws a long
+  pipe in columns side by side;
 - pause/resume; colour the spheres by speed or local density; the
   kymograph's time window; a speed limit in a/U0 per second;
 - save the current run to a run file (on the server, or downloaded), open a
@@ -49,13 +53,13 @@ import sim
 from sim import SimParams
 
 from .analysis import MAX_SAMPLES, live_analysis
-from .choices import (CUSTOM, HYDRO_CHOICES, ST_GRID, WINDOWS, hydro_options, nearest_st,
-                      params_from_args, preset_labels, preset_of, resolve_hydro,
-                      settings_label, view_from_args)
+from .choices import (CUSTOM, HYDRO_CHOICES, ST_GRID, WINDOWS, default_window, hydro_options,
+                      n_max, nearest_st, params_from_args, preset_box, preset_labels, preset_of,
+                      resolve_hydro, settings_label, view_from_args)
 from .replay import load_replay
 from .session import DashboardSession
-from .widgets import (PARTICLE_SIZE, TITLE, Controls, Panels, build_template, html_escape,
-                      readouts_html)
+from .widgets import (PARTICLE_MAX_WIDTH, PARTICLE_SIZE, TITLE, Controls, Panels,
+                      build_template, html_escape, readouts_html)
 from .worker import params_summary
 
 __all__ = ["Dashboard", "DEFAULT_HISTORY", "ST_GRID", "TITLE", "HYDRO_CHOICES",
@@ -161,6 +165,7 @@ class Dashboard:
         c.n.param.watch(self._on_restart_widget, "value_throttled")
         for wd in (c.hydro, c.wall, c.seed):
             wd.param.watch(self._on_restart_widget, "value")
+        c.restitution.param.watch(self._on_restart_widget, "value")
         c.preset.param.watch(self._on_preset, "value")
         c.pause.on_click(self._on_pause)
         c.reset.on_click(lambda e: self._restart("reset"))
@@ -186,7 +191,7 @@ class Dashboard:
         v = self._view
         s = DashboardSession(self.params, self.slots, paused=v.paused, speed_limit=v.speed,
                              window_size=PARTICLE_SIZE, color_by=v.color, max_fps=self.max_fps,
-                             max_samples=self.history)
+                             max_samples=self.history, max_width=PARTICLE_MAX_WIDTH)
         try:
             s.start()
         except RuntimeError as exc:
@@ -217,8 +222,25 @@ class Dashboard:
         # one menu entry must not stick to the next
         c = self.controls
         p = SimParams(st=c.st.value, n=int(c.n.value), box=self.params.box,
-                      wall=bool(c.wall.value), seed=int(c.seed.value))
+                      wall=bool(c.wall.value), seed=int(c.seed.value),
+                      restitution=c.restitution.value)
         return resolve_hydro(p, c.hydro.value)
+
+    def _set_box(self, box, n):
+        """Take the cell and N of a preset: the N slider's range and the
+        kymograph window follow the pipe's length (the run restarts after this)."""
+        box = tuple(float(b) for b in box)
+        c = self.controls
+        c.n.end = max(c.n.end, n)  # room for the new value first
+        c.n.value = n
+        c.n.end = max(n_max(box), n)
+        if box == tuple(self.params.box):
+            return
+        self.params = self.params.replace(box=box)
+        win = default_window(box[2])
+        label = next((k for k, v in WINDOWS.items() if v == win), None)
+        if label is not None and c.window.value != label:
+            c.window.value = label
 
     def _restart(self, why):
         try:
@@ -257,18 +279,19 @@ class Dashboard:
     def _on_preset(self, event):
         if self._syncing or event.new == CUSTOM:
             return
-        p = sim.PRESETS[preset_labels()[event.new]]
+        name = preset_labels()[event.new]
+        p = sim.PRESETS[name]
         self._syncing = True
         try:
+            self._set_box(preset_box(name), p["n"])
             self.controls.st.value = nearest_st(p["st"])
-            self.controls.n.value = p["n"]
         finally:
             self._syncing = False
-        self._restart(f"paper run {event.new}")
+        self._restart(f"preset {event.new}")
 
     def _sync_preset(self):
         c = self.controls
-        label = preset_of(c.st.value, c.n.value)
+        label = preset_of(c.st.value, c.n.value, self.params.box)
         if label != c.preset.value:
             self._syncing = True
             try:
@@ -489,13 +512,17 @@ class Dashboard:
     def _readouts_html(self, snap, analysis=None, replay_t=None):
         if replay_t is not None:
             p = self.replay.params
-            return readouts_html(replay_t, "–", p.st, p.n, p, analysis, "replay")
+            # a run file keeps the count of its last flush: the whole file's
+            return readouts_html(replay_t, "–", p.st, p.n, p, analysis, "replay",
+                                 cap_hits=self.replay.n_event_cap_hits,
+                                 cap_unit="steps in the file")
         if snap is None:
             p = self.params
             return readouts_html(0.0, "–", p.st, p.n, p, analysis, "starting")
         p = snap.params if snap.params is not None else self.params
         rate = f"{snap.steps_per_s:,.0f}" if snap.status == "running" else "0"
-        return readouts_html(snap.time, rate, snap.st, p.n, p, analysis, snap.status)
+        return readouts_html(snap.time, rate, snap.st, p.n, p, analysis, snap.status,
+                             cap_hits=snap.n_event_cap_hits)
 
     def update(self):
         """Periodic callback: pull the newest data and refresh the panels.
@@ -588,7 +615,7 @@ class Dashboard:
         if fr is not None and fr.key != self._last_image_key:
             if (self.replay is None) == (fr.key[0] == "live"):
                 self._last_image_key = fr.key
-                self.panels.show_particles(fr.png, fr.time)
+                self.panels.show_particles(fr.png, fr.time, fr.size)
                 self.n_image_updates += 1
         err = self.session.render.error if self.session is not None else None
         if err:

@@ -10,6 +10,11 @@ What it draws: in live mode, the newest snapshot of the session's
 drawn when the snapshot changed); in replay mode, the frame last handed to
 :meth:`RenderWorker.show_frame`. The result is PNG bytes in a slot that the
 session's periodic callback picks up (:meth:`RenderWorker.latest`).
+
+A long pipe is drawn in columns side by side
+(:func:`granviz.render.particles.best_layout`), in a picture as wide as they
+need up to ``max_width`` (:func:`granviz.render.particles.picture_size`);
+each frame says its size.
 """
 
 from __future__ import annotations
@@ -45,12 +50,15 @@ class RenderedFrame:
     png : bytes
     seconds : float
         Wall time spent rendering and encoding, s.
+    size : (int, int)
+        Image width and height, px.
     """
 
-    __slots__ = ("key", "time", "png", "seconds")
+    __slots__ = ("key", "time", "png", "seconds", "size")
 
-    def __init__(self, key, time, png, seconds):
+    def __init__(self, key, time, png, seconds, size=None):
         self.key, self.time, self.png, self.seconds = key, time, png, seconds
+        self.size = size
 
 
 class RenderWorker:
@@ -61,17 +69,21 @@ class RenderWorker:
     buffer : app.buffer.SnapshotBuffer
         Source of live snapshots.
     window_size : (int, int)
-        Image width and height, px.
+        Image width and height, px (of a pipe drawn in one column).
     color_by : {"speed", "density"}
     max_fps : float
         Most frames per second (default 6: above the dashboard's 5 Hz
         refresh, and a bounded share of the CPU).
+    max_width : int, optional
+        Widest image of a long pipe's columns, px (default the width of
+        ``window_size``).
     """
 
     def __init__(self, buffer, window_size=(190, 600), color_by="speed", max_fps=6.0,
-                 name="granviz-render"):
+                 name="granviz-render", max_width=None):
         self.buffer = buffer
         self.window_size = tuple(int(v) for v in window_size)
+        self.max_width = self.window_size[0] if max_width is None else int(max_width)
         self._color_by = color_by
         self._period = 1.0 / float(max_fps)
         self._lock = threading.Lock()
@@ -170,16 +182,20 @@ class RenderWorker:
                             if renderer is not None:
                                 renderer.close()
                                 renderer = None
-                            from granviz.render.particles import ParticleRenderer
-                            renderer = ParticleRenderer(box, window_size=self.window_size,
-                                                        color_by=color_by)
+                            from granviz.render import particles
+
+                            w, h = self.window_size
+                            size = particles.picture_size(box, h, w, self.max_width)
+                            renderer = particles.ParticleRenderer(box, window_size=size,
+                                                                  color_by=color_by)
                         img = renderer.render(pos, vel, wall if len(wall) else None)
                         png = encode_png(img)
                     except Exception as exc:  # show the error, keep the session alive
                         self.error = f"rendering failed: {exc!r}"
                     else:
                         self.error = None
-                        frame = RenderedFrame(key, t, png, _time.perf_counter() - t0)
+                        frame = RenderedFrame(key, t, png, _time.perf_counter() - t0,
+                                              renderer.window_size)
                         with self._lock:
                             self._latest = frame
                         self.n_rendered += 1

@@ -42,6 +42,9 @@ class ReplayData:
         Fixed wall spheres.
     slab_height : float
         Height of one slab, a.
+    n_event_cap_hits : int
+        Steps of the run that reached the cap on contact events, as the file
+        recorded them at its last flush (for the whole file, not per frame).
     """
 
     label: str
@@ -57,6 +60,7 @@ class ReplayData:
     velocities: np.ndarray
     wall: np.ndarray
     slab_height: float
+    n_event_cap_hits: int = 0
 
     @property
     def frame_step(self):
@@ -93,7 +97,8 @@ def load_replay(path, label=None):
             times=rf.sample_times, kymo=rf.kymograph, slab=rf.slab_density, v_bar=rf.v_bar,
             frame_times=rf.frame_times, positions=rf.positions, velocities=rf.velocities,
             wall=rf.wall_positions,
-            slab_height=float(rf.box[2]) / max(1, rf.slab_density.shape[1]))
+            slab_height=float(rf.box[2]) / max(1, rf.slab_density.shape[1]),
+            n_event_cap_hits=int(rf.contact_diagnostics["n_event_cap_hits"]))
     if len(data.frame_times) == 0:
         raise RunFileError(f"{label} holds no particle frames to replay")
     if len(data.times) == 0:

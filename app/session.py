@@ -27,7 +27,7 @@ import numpy as np
 from .analysis import AnalysisWorker
 from .buffer import SnapshotBuffer
 from .rendering import RenderWorker
-from .worker import GRID, SimWorker
+from .worker import SimWorker
 
 __all__ = ["SimSlots", "DashboardSession", "write_run_file", "default_max_sims"]
 
@@ -113,10 +113,13 @@ class DashboardSession:
     speed_limit : float or None
         (a/U0) per wall second, None for as fast as possible.
     window_size : (int, int)
-        Particle image size, px.
+        Particle image size, px (of a pipe drawn in one column).
     color_by : {"speed", "density"}
     max_fps : float
         Most particle images per second.
+    max_width : int, optional
+        Widest particle image of a long pipe's columns, px (default the
+        width of ``window_size``).
 
     Raises
     ------
@@ -126,7 +129,7 @@ class DashboardSession:
 
     def __init__(self, params, slots=None, *, paused=False, speed_limit=None,
                  window_size=(190, 600), color_by="speed", max_fps=6.0,
-                 max_samples=2 ** 17):
+                 max_samples=2 ** 17, max_width=None):
         self.buffer = SnapshotBuffer(max_samples=max_samples)
         self.slots = slots
         self._slot = None
@@ -135,7 +138,7 @@ class DashboardSession:
         self._speed_limit = speed_limit
         self.worker = None
         self.render = RenderWorker(self.buffer, window_size=window_size,
-                                   color_by=color_by, max_fps=max_fps)
+                                   color_by=color_by, max_fps=max_fps, max_width=max_width)
         self.analysis = AnalysisWorker(self.buffer)
         self._started = False
 
@@ -224,7 +227,7 @@ def write_run_file(path, data, force=False):
     from granviz.runs.runfile import RunWriter
 
     s, f = data.samples, data.frames
-    w = RunWriter.create(path, data.params, grid=GRID, sample_every=data.sample_every,
+    w = RunWriter.create(path, data.params, grid=data.grid, sample_every=data.sample_every,
                          dt_sample=data.dt_sample, position_every=data.position_every,
                          wall_positions=data.wall_positions, t_end=data.time, force=force)
     try:

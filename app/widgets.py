@@ -30,8 +30,8 @@ import numpy as np
 import panel as pn
 from panel.models import HTML as _HTMLModel
 
-from .choices import (SPEEDS, ST_GRID, WINDOWS, hydro_options, nearest_st, preset_labels,
-                      preset_of, settings_label, st_label)
+from .choices import (RESTITUTION_CHOICES, SPEEDS, ST_GRID, WINDOWS, hydro_options, n_max,
+                      nearest_st, preset_labels, preset_of, settings_label, st_label)
 from .plots import KymographPlot, SpectrumPlot
 from .rendering import encode_png
 
@@ -44,6 +44,10 @@ PLOT_HEIGHT = 600
 KYMO_WIDTH = 370
 #: Particle image, px (width, height).
 PARTICLE_SIZE = (200, PLOT_HEIGHT - 24)
+#: Widest particle image, px: a long pipe's columns side by side
+#: (:func:`granviz.render.particles.picture_size`; 229 px at Lz = 1280).
+#: The three panels then still fit side by side at 1280 px.
+PARTICLE_MAX_WIDTH = 240
 SPECTRUM_WIDTH = 340
 SIDEBAR_WIDTH = 280
 
@@ -78,7 +82,8 @@ class Controls:
     Parameters
     ----------
     params : sim.SimParams
-        The first run (sets St', N, wall, seed and the preset shown).
+        The first run (sets St', N, wall, seed, restitution, the N slider's
+        range and the preset shown).
     view : app.choices.ViewChoices
         The hydrodynamics entry, speed limit, colouring and window.
     download_fn : callable
@@ -94,11 +99,12 @@ class Controls:
     def __init__(self, params, view, download_fn):
         w = pn.widgets
         labels = preset_labels()
-        self.preset = w.Select(label="Paper run (Table I)", options=list(labels),
-                               value=preset_of(params.st, params.n))
+        self.preset = w.Select(label="Preset (Table I, long pipes)", options=list(labels),
+                               value=preset_of(params.st, params.n, params.box))
         self.st = w.DiscreteSlider(label="St' (live)", options={st_label(s): s for s in ST_GRID},
                                    value=nearest_st(params.st), css_classes=["gv-st-slider"])
-        self.n = w.IntSlider(label="N spheres (restarts)", start=1, end=60, value=params.n,
+        self.n = w.IntSlider(label="N spheres (restarts)", start=1,
+                             end=max(n_max(params.box), params.n), value=params.n,
                              css_classes=["gv-n-slider"])
         levels = hydro_options()
         choice = view.hydro_choice if view.hydro_choice in levels else params.hydro
@@ -146,6 +152,11 @@ class Controls:
             wd.sizing_mode = "stretch_width"
             wd.width = None
 
+        # the contact rule of the collisions (SimParams.restitution)
+        self.restitution = w.Select(label="Restitution (restarts)", options=RESTITUTION_CHOICES,
+                                    value=params.restitution, sizing_mode="stretch_width",
+                                    width=None, css_classes=["gv-restitution"])
+
 
 class Panels:
     """Readouts, message bar and the three panels of one tab.
@@ -185,9 +196,16 @@ class Panels:
             self.readouts_model.text = html_text(html)
             self._readouts = html
 
-    def show_particles(self, png, t):
-        """Show a particle image (PNG bytes) of time ``t``, a/U0."""
-        self.particles_model.text = html_text(particles_html(png, t))
+    def show_particles(self, png, t, size=None):
+        """Show a particle image (PNG bytes) of time ``t``, a/U0, ``size`` (w, h) px.
+
+        The panel takes the image's width (a long pipe's columns are wider
+        than :data:`PARTICLE_SIZE`).
+        """
+        w = PARTICLE_SIZE[0] if size is None else int(size[0])
+        if self.particles_model.width != w:
+            self.particles_model.width = w
+        self.particles_model.text = html_text(particles_html(png, t, size))
 
 
 class MessageBar:
@@ -259,6 +277,8 @@ def build_template(controls, panels):
         pn.pane.Markdown("#### Run files", margin=(0, 5)),
         c.save_path, pn.Row(c.save, c.overwrite), c.download,
         c.open_path, c.open, c.upload, sizing_mode="stretch_width")
+    # the restitution menu after the seed: it restarts the run like them
+    sim_box.insert(sim_box.objects.index(c.seed) + 1, c.restitution)
     replay_bar = pn.Row(c.replay_label, c.replay_t, c.play, c.live, visible=False,
                         sizing_mode="stretch_width", css_classes=["gv-replay-bar"])
     main = pn.Column(
@@ -287,8 +307,9 @@ def _fmt(x, fmt="{:.3f}", none="–"):
 
 
 def readouts_html(t=0.0, rate="–", st=float("nan"), n="", params=None, analysis=None,
-                  status="starting"):
-    """The readouts line: time, speed, St', N, hydrodynamics, V-bar, V_c, alpha, status.
+                  status="starting", cap_hits=0, cap_unit="steps"):
+    """The readouts line: time, speed, St', N, hydrodynamics, V-bar, V_c, alpha,
+    event-cap hits, status.
 
     Parameters
     ----------
@@ -304,6 +325,12 @@ def readouts_html(t=0.0, rate="–", st=float("nan"), n="", params=None, analysi
     analysis : dict, optional
         :func:`app.analysis.live_analysis` result.
     status : str
+    cap_hits : int or str
+        Steps that reached the simulation's cap on contact events
+        (``sim.Simulation.n_event_cap_hits``), shown always, 0 included, so
+        that a capped run is never hidden; red when > 0.
+    cap_unit : str
+        What the count counts (a replay: the whole file's steps).
     """
     a = analysis or {}
     alpha = a.get("alpha", float("nan"))
@@ -319,10 +346,16 @@ def readouts_html(t=0.0, rate="–", st=float("nan"), n="", params=None, analysi
         ("V̄", _fmt(a.get("V_bar")), "U0", "gv-vbar"),
         ("V<sub>c</sub>", _fmt(a.get("V_c")), "U0", "gv-vc"),
         ("α", alpha_txt, "", "gv-alpha"),
+        ("event cap", f"{cap_hits}", cap_unit, "gv-cap"),
     ]
+    # a capped step finished its motion without contact events: say it loudly
+    attrs = {"gv-cap": ' title="steps that reached the cap on contact events per step"'
+                       + (' style="color:#c62828"'
+                          if isinstance(cap_hits, int) and cap_hits > 0 else "")}
     cells = " ".join(  # spaces between cells: the line may wrap at a narrow width
         f'<span style="margin-right:12px;white-space:nowrap">{k} '
-        f'<b class="{cls}">{v}</b> <span class="{cls}-u" style="color:#666">{u}</span></span>'
+        f'<b class="{cls}"{attrs.get(cls, "")}>{v}</b> '
+        f'<span class="{cls}-u" style="color:#666">{u}</span></span>'
         for k, v, u, cls in items)
     colour = _STATUS_COLOURS.get(status, "#555")
     cells += (f'<span class="gv-status" style="color:{colour};font-weight:bold">'
@@ -330,10 +363,13 @@ def readouts_html(t=0.0, rate="–", st=float("nan"), n="", params=None, analysi
     return f'<div style="font-size:15px;line-height:28px">{cells}</div>'
 
 
-def particles_html(png, t=None):
-    """The particle panel: a heading and the image (PNG bytes) of time ``t``, a/U0."""
+def particles_html(png, t=None, size=None):
+    """The particle panel: a heading and the image (PNG bytes) of time ``t``, a/U0.
+
+    ``size``: the image's (width, height), px (default :data:`PARTICLE_SIZE`).
+    """
     tt = "" if t is None else f" at t = {t:.1f}"
-    w, h = PARTICLE_SIZE
+    w, h = PARTICLE_SIZE if size is None else (int(size[0]), int(size[1]))
     alt = "particles" if t is not None else "no image yet"
     return (f'<div style="font-size:13px;height:22px;white-space:nowrap">'
             f'<b>particles</b>{tt}</div><img width="{w}" height="{h}" alt="{alt}" '

@@ -31,9 +31,15 @@ simulation comes to a bare step loop is measured by ``python -m granviz.cli.dash
 Sample 0 is the initial configuration, as in run files.
 
 Live changes: St' is set on the running simulation between two chunks
-(``sim.st = value``). Every other parameter (N, hydro, wall, seed, box)
-restarts the run from a new random configuration: the dashboard does not
-add or remove spheres live.
+(``sim.st = value``). Every other parameter (N, hydro, wall, seed, box,
+restitution) restarts the run from a new random configuration: the
+dashboard does not add or remove spheres live.
+
+The sampling grid follows the pipe (:func:`grid_for`): slabs of 4 a (the
+paper's 20 in 80 a, Lz / 4 in a longer pipe, so f_s = V-bar / 4a keeps its
+meaning), kymograph bins of 1 a up to :data:`MAX_KYMO_BINS` bins, and
+particle frames every 1.5 a/U0 per 80 a of pipe (a frame's size grows with
+N, so the frames of a run take the same memory at every Lz).
 """
 
 from __future__ import annotations
@@ -51,16 +57,36 @@ from granviz.runs.sampling import SamplingGrid, frame_rows_of, sample_rows
 from .buffer import Snapshot
 from .threads import lower_this_thread
 
-__all__ = ["SimWorker", "SaveData", "GRID"]
+__all__ = ["SimWorker", "SaveData", "GRID", "grid_for", "SLAB_HEIGHT", "MAX_KYMO_BINS"]
 
-#: The dashboard's sampling grid: the paper's (as ``granviz run``), in compiled
-#: stepping calls of about 10 ms (a command waits at most this long) and at
-#: most 512 samples.
+#: The dashboard's sampling grid in the paper's 80-a cell: the paper's (as
+#: ``granviz run``), in compiled stepping calls of about 10 ms (a command
+#: waits at most this long) and at most 512 samples.
 GRID = SamplingGrid(chunk_seconds=0.01, max_chunk=512)
+#: Slab height of the density series, a (Ichiki 1995: 20 slabs in 80 a).
+SLAB_HEIGHT = 4.0
+#: Most kymograph bins along z: the plot draws z on ~500 px, so finer bins
+#: would not show, and the rows stay small (4 a bins at Lz = 1280).
+MAX_KYMO_BINS = 320
 #: Most publications queued for the recorder before the simulation thread
 #: waits for it (2 s of publications at the default interval): a recorder
 #: that cannot keep up must not pile up raw samples without bound.
 MAX_BACKLOG = 40
+
+
+def grid_for(lz):
+    """The dashboard's sampling grid for a pipe of height ``lz`` (a).
+
+    :data:`GRID` with Lz / :data:`SLAB_HEIGHT` slabs (at least 1),
+    min(Lz, :data:`MAX_KYMO_BINS`) kymograph bins and particle frames every
+    1.5 a/U0 per 80 a of pipe (module docstring). The 80-a cell gets
+    :data:`GRID` itself.
+    """
+    lz = float(lz)
+    per = max(1, round(lz / 80.0))
+    return GRID.replace(n_slabs=max(1, round(lz / SLAB_HEIGHT)),
+                        n_bins=max(1, min(round(lz), MAX_KYMO_BINS)),
+                        position_every=GRID.position_every * per)
 
 
 class SaveData:
@@ -79,6 +105,8 @@ class SaveData:
     wall_positions : numpy.ndarray, shape (M, 3)
     sample_every, position_every : int
         Steps per sample and samples per frame.
+    grid : granviz.runs.sampling.SamplingGrid
+        The run's sampling grid (:func:`grid_for`).
     dt_sample : float
     time : float
         Time of the last sample, a/U0.
@@ -186,6 +214,7 @@ class SimWorker:
         self._thread = threading.Thread(target=self._main, name=name, daemon=True)
         self._recorder = _Recorder(recorder_name)
         self._lz = float(params.box[2])
+        self._grid = grid_for(params.box[2])
         self._plan = None
         self._generation = 0
         self._sim = None
@@ -289,11 +318,12 @@ class SimWorker:
         self._pending = []
         self._rate = collections.deque()
         self._status, self._message = "starting", ""
-        self._recorder.submit(self.buffer.reset, self._generation, params.n, GRID.n_slabs,
-                              GRID.n_bins)
+        self._grid = grid = grid_for(params.box[2])
+        self._recorder.submit(self.buffer.reset, self._generation, params.n, grid.n_slabs,
+                              grid.n_bins)
         self._publish(force_snapshot=True)
         try:
-            plan = GRID.plan(params.dt)
+            plan = grid.plan(params.dt)
             sim = Simulation(params)
         except Exception as exc:  # bad parameters, a placement that cannot be done
             self._status, self._message = "error", f"cannot start: {exc}"
@@ -337,7 +367,7 @@ class SimWorker:
             return None, None
         first = pending[0][0]
         step, z, vz, nc, pos, vel = (np.concatenate(c) for c in list(zip(*pending))[1:])
-        rows = sample_rows(z, vz, step, nc, first, GRID, plan, lz, pos, vel)
+        rows = sample_rows(z, vz, step, nc, first, grid_for(lz), plan, lz, pos, vel)
         frames = rows.frame_columns() if len(rows.frame_rows) else None
         return rows.sample_columns(), frames
 
@@ -365,6 +395,7 @@ class SimWorker:
                 generation=self._generation, status=self._status, message=self._message,
                 params=p, st=sim.st, time=self._i * self._plan.dt_sample,
                 step_count=sim.step_count, n_collisions=int(sim.n_collisions),
+                n_event_cap_hits=int(sim.n_event_cap_hits),
                 positions=sim.positions, velocities=sim.velocities,
                 wall_positions=sim.wall_positions, box=sim.box, steps_per_s=sps,
                 time_per_s=tps, n_samples=self._i + 1, segment_start=self._segment_start,
@@ -451,7 +482,8 @@ class SimWorker:
             params=self._params.replace(st=sim.st), initial_st=self._params.st,
             state=sim.get_state(), samples=samples, frames=frames,
             wall_positions=sim.wall_positions, sample_every=self._plan.sample_every,
-            position_every=self._plan.position_every, dt_sample=self._plan.dt_sample,
+            position_every=self._plan.position_every, grid=self._grid,
+            dt_sample=self._plan.dt_sample,
             time=self._i * self._plan.dt_sample, step=sim.step_count)
 
     def _drain(self, block_timeout=None):

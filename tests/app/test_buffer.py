@@ -159,3 +159,33 @@ def test_reset_starts_an_empty_history_and_wait_times_out():
 def test_max_samples_is_checked():
     with pytest.raises(ValueError, match="max_samples"):
         SnapshotBuffer(max_samples=3)
+
+
+def test_wide_rows_of_a_long_pipe_keep_the_same_bytes(monkeypatch):
+    import app.buffer
+    from app.buffer import MIN_WIDE_ROWS, row_limit
+
+    # 2**17 rows of 20 slabs + 80 bins (440 bytes) hold 57.7 MB; rows of 320 + 320
+    # (2600 bytes) fit 22 181 in that, raised to two spectra of 16384
+    assert row_limit(2 ** 17, 20, 80) == 2 ** 17
+    assert row_limit(2 ** 17, 80, 320) == 2 ** 17 * 440 // 1640
+    assert row_limit(2 ** 17, 320, 320) == MIN_WIDE_ROWS == 32768
+    assert row_limit(2 ** 22, 320, 320) == 2 ** 22 * 440 // 2600
+    assert row_limit(100, 320, 320) == 100            # small caps stay as asked
+    # the buffer keeps that many rows of a wide run (a small floor here, so
+    # that the test fills it with a few MB)
+    monkeypatch.setattr(app.buffer, "MIN_WIDE_ROWS", 64)
+    buf = SnapshotBuffer(max_samples=4096)
+    limit = 4096 * 440 // 2600
+    buf.reset(1, N, 320, 320)
+    i = np.arange(1000)
+    buf.publish(_snap(999), {"index": i, "step": 3 * i, "time": 0.3 * i,
+                             "slab": np.zeros((1000, 320), np.float32),
+                             "kymo": np.zeros((1000, 320), np.float32),
+                             "v_bar": np.zeros(1000), "n_collisions": 2 * i})
+    n, _, first = buf.counts()
+    assert n == 3 * limit // 4 and first == 1000 - n
+    # narrow rows keep max_samples again after a reset
+    buf.reset(2, N, N_SLABS, N_BINS)
+    buf.publish(_snap(999), _rows(0, 1000))
+    assert buf.counts()[0] == 1000

@@ -204,3 +204,73 @@ def test_history_sets_the_samples_a_tab_keeps():
     finally:
         d.close()
     assert Dashboard(args=dict(ARGS)).history == 2 ** 17
+
+
+def test_long_pipe_preset_runs_in_its_cell_with_wide_slabs_and_wrapped_particles(dash):
+    """The Lz = 1280 preset restarts the run in 6 x 2 x 1280 with N = 480: the N
+    slider reaches it, the kymograph window widens, the spectrum's slabs are
+    4 a (320 of them), and the particle panel takes the columns' width."""
+    from granviz.render.particles import picture_size
+
+    from app.widgets import PARTICLE_MAX_WIDTH, PARTICLE_SIZE
+
+    pump(dash, lambda: float(readout(dash, "gv-time")) > 0.5, what="time to advance")
+    gen = dash.session.buffer.latest().generation
+    dash.controls.preset.value = "(b1280) St' = 10, N = 480, Lz = 1280"
+    pump(dash, lambda: (lambda s: s.generation > gen and s.status == "running"
+                        and s.time > 1.0)(dash.session.buffer.latest()),
+         timeout=60, what="the long pipe running")
+    snap = dash.session.buffer.latest()
+    assert snap.params.box == (6.0, 2.0, 1280.0) and snap.params.n == 480
+    assert snap.params.hydro == "none"   # the menu's level is kept (ARGS)
+    assert readout(dash, "gv-n") == "480" and dash.controls.n.end == 960
+    assert dash.controls.window.value == "3000 a/U0"
+    s = dash.session.buffer.samples(columns=("slab", "kymo"))
+    assert s["slab"].shape[1] == 320 and s["kymo"].shape[1] == 320
+    want = picture_size((6.0, 2.0, 1280.0), PARTICLE_SIZE[1], PARTICLE_SIZE[0],
+                        PARTICLE_MAX_WIDTH)
+    pump(dash, lambda: dash.panels.particles_model.width == want[0], timeout=30,
+         what="a long-pipe particle image")
+    assert want[0] > PARTICLE_SIZE[0]
+    assert f'width="{want[0]}" height="{want[1]}"' in html.unescape(
+        dash.panels.particles_model.text)
+    # moving N makes it a custom run in the same pipe
+    dash.controls.n.value = 400
+    dash.controls.n.param.trigger("value_throttled")
+    pump(dash, lambda: dash.session.buffer.latest().params.n == 400, what="N = 400")
+    assert dash.session.buffer.latest().params.box == (6.0, 2.0, 1280.0)
+    assert dash.controls.preset.value == "custom"
+    # and the paper's run (b) brings the 80-a cell back
+    dash.controls.preset.value = "(b) St' = 10, N = 30"
+    pump(dash, lambda: dash.session.buffer.latest().params.box == (6.0, 2.0, 80.0)
+         and dash.session.buffer.latest().status == "running", what="run (b)")
+    assert dash.controls.n.end == 60 and dash.controls.window.value == "1000 a/U0"
+
+
+def test_restitution_menu_restarts_the_run_with_the_rule(dash):
+    pump(dash, lambda: float(readout(dash, "gv-time")) > 0.5, what="time to advance")
+    assert dash.session.buffer.latest().params.restitution == "elastic"
+    gen = dash.session.buffer.latest().generation
+    dash.controls.restitution.value = "wet"
+    pump(dash, lambda: (lambda s: s.generation > gen and s.status == "running")(
+        dash.session.buffer.latest()), what="the restart")
+    assert dash.session.buffer.latest().params.restitution == "wet"
+    assert "Restitution changed" in dash.message
+    # the rule sticks to the next restarts, until the menu changes it again
+    dash.controls.seed.value = 5
+    pump(dash, lambda: dash.session.buffer.latest().params.seed == 5, what="seed 5")
+    assert dash.session.buffer.latest().params.restitution == "wet"
+
+
+def test_header_shows_the_event_cap_count_always(dash):
+    from dataclasses import replace
+
+    pump(dash, lambda: float(readout(dash, "gv-time")) > 0.5, what="time to advance")
+    assert readout(dash, "gv-cap") == "0"          # 0 is shown, not hidden
+    dash.controls.pause.clicks += 1
+    pump(dash, lambda: readout(dash, "gv-status") == "paused", what="pause")
+    # a snapshot of a run whose steps hit the cap (the worker copies
+    # Simulation.n_event_cap_hits into every snapshot)
+    snap = dash.session.buffer.latest()
+    dash.session.buffer.publish(replace(snap, n_event_cap_hits=7))
+    pump(dash, lambda: readout(dash, "gv-cap") == "7", what="the count in the header")

@@ -23,7 +23,17 @@ def test_readouts_show_the_run_and_its_analysis():
             "gv-vc": "–", "gv-alpha": "-1.37 ± 0.03", "gv-status": "running"}
     assert {k: cell(out, k) for k in want} == want
     # the cells may wrap between, never inside
-    assert out.count("white-space:nowrap") == 8
+    assert out.count("white-space:nowrap") == 9
+
+
+def test_readouts_show_the_event_cap_count_always():
+    p = SimParams()
+    zero = readouts_html(1.0, "1", p.st, p.n, p, None, "running")
+    assert cell(zero, "gv-cap") == "0" and cell(zero, "gv-cap-u") == "steps"
+    assert "color:#c62828" not in zero.split('class="gv-cap"')[1].split(">")[0]
+    three = readouts_html(1.0, "1", p.st, p.n, p, None, "running", cap_hits=3)
+    assert cell(three, "gv-cap") == "3"
+    assert "color:#c62828" in three.split('class="gv-cap"')[1].split(">")[0]  # red
 
 
 def test_particles_html_embeds_the_png():
@@ -31,6 +41,8 @@ def test_particles_html_embeds_the_png():
     assert 'alt="particles"' in out and "at t = 3.2" in out
     assert 'src="data:image/png;base64,iVBORw=="' in out
     assert 'alt="no image yet"' in particles_html(b"")
+    # a long pipe's picture is wider: the markup takes the image's size
+    assert 'width="229" height="576"' in particles_html(b"", 1.0, (229, 576))
 
 
 def test_message_bar_shows_the_worst_kind_first_and_expires_messages():

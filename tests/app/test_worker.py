@@ -156,3 +156,26 @@ def test_a_slow_recorder_holds_the_simulation_back_instead_of_queueing_without_b
     idx = buf.samples()["index"]
     assert np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx)))  # no gap
     assert idx[-1] == buf.latest().n_samples - 1                      # none left behind
+
+
+def test_the_sampling_grid_follows_the_pipe():
+    from app.worker import MAX_KYMO_BINS, grid_for
+
+    assert grid_for(80.0) == GRID
+    # slabs of 4 a (Ichiki 1995: 20 in 80 a), bins of 1 a up to MAX_KYMO_BINS,
+    # frames every 1.5 a/U0 per 80 a
+    assert (grid_for(320.0).n_slabs, grid_for(320.0).n_bins) == (80, 320)
+    g = grid_for(1280.0)
+    assert (g.n_slabs, g.n_bins, g.position_every) == (320, MAX_KYMO_BINS, 24.0)
+    assert g.dt_sample == GRID.dt_sample
+
+
+def test_snapshots_carry_the_event_cap_count():
+    buf = SnapshotBuffer()
+    w = SimWorker(buf, FAST).start()
+    try:
+        snap = wait_for(lambda: (lambda x: x if x is not None and x.time > 1.0 else None)(
+            buf.latest()), what="t > 1")
+    finally:
+        w.stop()
+    assert snap.n_event_cap_hits == 0 and snap.n_collisions >= 0
