@@ -1,6 +1,6 @@
 """Measure the live dashboard: update rate, simulation speed, slider latency.
 
-``python -m granviz.cli.dashboard_bench [--hydro sd] [--n 30] [--seconds 10]`` starts
+``python -m granviz.cli.dashboard_bench [--hydro sd] [--n 30 | --preset b1280] [--seconds 10]`` starts
 ``granviz serve`` in a subprocess on a free port, opens the dashboard in
 headless Chromium (Playwright) and reports
 
@@ -157,8 +157,11 @@ def _paused(page, want, timeout=20.0):
 
 
 def measure(hydro="sd", n=30, st=10.0, seconds=8.0, rounds=3, n_latency=5, port=None,
-            max_sims=2, verbose=True):
+            max_sims=2, verbose=True, preset=None):
     """Run the whole measurement; returns a dict of numbers (see module docstring).
+
+    ``preset`` (a name of ``sim.PRESETS``, e.g. the long pipe "b1280") runs
+    that preset instead of ``n`` and ``st`` in the paper's cell.
 
     Each round: pause, save the run (the state at the start of the window),
     resume; the dashboard runs for ``seconds`` with the page open (update
@@ -179,8 +182,15 @@ def measure(hydro="sd", n=30, st=10.0, seconds=8.0, rounds=3, n_latency=5, port=
     from app.choices import resolve_hydro
 
     # a level, or a menu entry such as 'auto' (the settings it picks)
-    params = resolve_hydro(SimParams(st=st, n=n), hydro)
-    out = {"hydro": hydro, "n": n, "st": st, "rounds": []}
+    if preset is not None:
+        params = resolve_hydro(SimParams.preset(preset), hydro)
+        n, st = params.n, params.st
+        query = f"preset={preset}&hydro={hydro}"
+    else:
+        params = resolve_hydro(SimParams(st=st, n=n), hydro)
+        query = f"hydro={hydro}&n={n}&st={st}"
+    out = {"hydro": hydro, "n": n, "st": st, "preset": preset, "box": list(params.box),
+           "rounds": []}
     port = port or free_port()
     tmp = tempfile.mkdtemp(prefix="granviz-measure-")
     srv = start_server(port, max_sims=max_sims, run_dir=tmp)
@@ -189,7 +199,7 @@ def measure(hydro="sd", n=30, st=10.0, seconds=8.0, rounds=3, n_latency=5, port=
             browser = launch_browser(pw)
             page = browser.new_page(viewport={"width": 1280, "height": 800})
             page.add_init_script(DEEP_JS)
-            page.goto(f"http://127.0.0.1:{port}/?hydro={hydro}&n={n}&st={st}")
+            page.goto(f"http://127.0.0.1:{port}/?{query}")
             page.wait_for_function(f"{deep_text_js('.gv-status')} === 'running'",
                                    timeout=120000)
             page.wait_for_function(f"parseFloat({deep_text_js('.gv-time')}) > 0",
@@ -230,6 +240,7 @@ def measure(hydro="sd", n=30, st=10.0, seconds=8.0, rounds=3, n_latency=5, port=
                 runner = runner_rate(path, seconds, alone)
                 _paused(page, False)
                 rd = {"dashboard_steps_per_s": rate, "standalone_steps_per_s": alone,
+                      "dashboard_a_per_s": rate * params.dt,
                       "runner_steps_per_s": runner, "ratio": rate / alone,
                       "ratio_to_runner": rate / runner,
                       "update_hz_time": res["nT"] / res["seconds"],
@@ -247,7 +258,7 @@ def measure(hydro="sd", n=30, st=10.0, seconds=8.0, rounds=3, n_latency=5, port=
                     f"{sim_wait:.0%}, sleeping (GIL, locks) {rd['sim_sleeping']:.0%} of the time")
                 time.sleep(1.0)
             for key in ("ratio", "ratio_to_runner", "update_hz_time", "update_hz_image",
-                        "dashboard_steps_per_s", "standalone_steps_per_s",
+                        "dashboard_steps_per_s", "dashboard_a_per_s", "standalone_steps_per_s",
                         "runner_steps_per_s"):
                 vals = [rd[key] for rd in out["rounds"] if rd[key] == rd[key]]
                 out[key] = statistics.median(vals) if vals else float("nan")
@@ -291,7 +302,8 @@ def measure(hydro="sd", n=30, st=10.0, seconds=8.0, rounds=3, n_latency=5, port=
     say(f"median of {rounds} rounds: dashboard / stand-alone = {out['ratio']:.2f} "
         f"(range {min(r['ratio'] for r in out['rounds']):.2f}-"
         f"{max(r['ratio'] for r in out['rounds']):.2f}), "
-        f"dashboard / granviz run = {out['ratio_to_runner']:.2f}; updates "
+        f"dashboard / granviz run = {out['ratio_to_runner']:.2f}; simulation "
+        f"{out['dashboard_a_per_s']:.1f} a/U0 per wall s in the dashboard; updates "
         f"{out['update_hz_time']:.1f} Hz (readout), {out['update_hz_image']:.1f} Hz (image); "
         f"display lag {out['display_lag_s']:.2f} s")
     say(f"slider -> St' readout: median {out['slider_latency_readout_s']['median']:.3f} s, "
@@ -375,6 +387,9 @@ def main(argv=None):
                     help="hydrodynamic level or dashboard menu entry, e.g. auto "
                          "(default: SimParams' level)")
     ap.add_argument("--n", type=int, default=30)
+    ap.add_argument("--preset", default=None,
+                    help="run this preset of sim.PRESETS (e.g. b1280, the long pipe) "
+                         "instead of --n and --st in the paper's cell")
     ap.add_argument("--st", type=float, default=10.0)
     ap.add_argument("--seconds", type=float, default=8.0, help="length of a window, s")
     ap.add_argument("--rounds", type=int, default=3)
@@ -384,13 +399,18 @@ def main(argv=None):
                          "default run for --seconds, or until their history is full)")
     ap.add_argument("--tabs", type=int, default=2)
     a = ap.parse_args(argv)
+    import sim
     from sim import SimParams
+    if a.preset is not None and a.preset not in sim.PRESETS:
+        ap.error(f"--preset must be one of {', '.join(sorted(sim.PRESETS))}, got {a.preset!r}")
     if a.memory:
-        url = "/" if a.hydro is None else f"/?hydro={a.hydro}"
+        q = [f"{k}={v}" for k, v in (("preset", a.preset), ("hydro", a.hydro)) if v is not None]
+        url = "/" + ("?" + "&".join(q) if q else "")
         res = tab_memory(url, tabs=a.tabs, seconds=a.seconds)
     else:
         hydro = a.hydro or SimParams().hydro
-        res = measure(hydro=hydro, n=a.n, st=a.st, seconds=a.seconds, rounds=a.rounds)
+        res = measure(hydro=hydro, n=a.n, st=a.st, seconds=a.seconds, rounds=a.rounds,
+                      preset=a.preset)
     if a.json:
         with open(a.json, "w") as fh:
             json.dump(res, fh, indent=1, default=float)

@@ -10,15 +10,20 @@ HELP = "write a PNG of the three panels (kymograph, particles, spectrum)"
 
 
 def add_arguments(p):
+    import sim
+
     src = p.add_mutually_exclusive_group()
-    src.add_argument("--preset", choices="abcde",
-                     help="simulate paper run (a)-(e) of Table I (default b)")
+    src.add_argument("--preset", choices=list(sim.PRESETS), metavar="NAME",
+                     help="simulate a preset: paper run a-e of Table I (default b), or a "
+                          "long pipe (" + ", ".join(k for k, v in sim.PRESETS.items()
+                                                      if "box" in v) + ")")
     src.add_argument("--run", metavar="FILE.h5", help="show this run file instead")
     p.add_argument("--t-end", type=float, metavar="T",
                    help="simulated time to show, a/U0 (new run: default 300; "
                         "--run: default the whole file)")
     p.add_argument("--hydro", choices=None, metavar="LEVEL",
-                   help="hydrodynamic level of a new run (default: the simulation's)")
+                   help="hydrodynamic level of a new run (default: the simulation's; "
+                        "with --browser the dashboard's, auto)")
     p.add_argument("--st", type=float, help="St' of a new run (overrides the preset)")
     p.add_argument("--n", type=int, help="N of a new run (overrides the preset)")
     p.add_argument("--seed", type=int, help="seed of a new run")
@@ -70,9 +75,12 @@ def main(args):
                     height=args.size[1], timeout=args.timeout,
                     query={"color": args.color_by})
             else:
-                p = _params(args)
-                q = {"st": p.st, "n": p.n, "hydro": p.hydro, "seed": p.seed,
-                     "color": args.color_by}
+                _params(args)  # checks the options
+                # the dashboard as served: the preset (its cell too) and only the
+                # options given over it; the rest are the dashboard's defaults
+                # (its hydrodynamics menu starts at "auto")
+                q = {"preset": args.preset or "b", "st": args.st, "n": args.n,
+                     "hydro": args.hydro, "seed": args.seed, "color": args.color_by}
                 out = browser_screenshot(
                     args.out, query=q, t_end=300.0 if t_end is None else t_end,
                     width=args.size[0], height=args.size[1], timeout=args.timeout)
