@@ -92,6 +92,9 @@ class SimSlots:
                          "steps_per_s": snap.steps_per_s, "st": snap.st,
                          "n": None if snap.params is None else snap.params.n,
                          "hydro": None if snap.params is None else snap.params.hydro,
+                         "restitution": (None if snap.params is None
+                                         else snap.params.restitution),
+                         "event_cap_hits": snap.n_event_cap_hits,
                          "frames_rendered": s.render.n_rendered,
                          "n_samples": snap.n_samples,
                          "history_mb": s.buffer.nbytes() / 2 ** 20})

@@ -150,3 +150,47 @@ def test_live_default_run_has_no_overlap_or_clipping(served, browser):
         check_sizes(pg, {"gv-kymo": TITLES["gv-kymo"], "gv-spectrum": "spectrum"})
     finally:
         pg.close()
+
+
+def test_long_pipe_fits_beside_the_other_panels_and_the_restitution_menu_restarts(served,
+                                                                                    browser):
+    """The Lz = 1280 preset at 1280 x 800: its particle columns, the kymograph
+    and the spectrum side by side without overlap or clipping, the event-cap
+    count in the header; then the restitution menu restarts the run 'wet'."""
+    from granviz.cli.browser import status
+    from granviz.render.particles import picture_size
+
+    from app.widgets import PARTICLE_MAX_WIDTH, PARTICLE_SIZE
+
+    pg = new_page(browser)
+    try:
+        pg.goto(f"http://127.0.0.1:{served}/?preset=b1280&hydro=rpy")
+        pg.wait_for_function(f"{deep_text_js('.gv-status')} === 'running' && "
+                             f"{deep_text_js('.gv-n')} === '480'", timeout=120000)
+        w = picture_size((6.0, 2.0, 1280.0), PARTICLE_SIZE[1], PARTICLE_SIZE[0],
+                         PARTICLE_MAX_WIDTH)[0]
+        pg.wait_for_function(f"(() => {{ const i = window.__gvDeep('.gv-particles', 'img'); "
+                             f"return i !== null && i.getAttribute('width') === '{w}'; }})()",
+                             timeout=120000)
+        assert pg.evaluate(deep_text_js(".gv-cap")) == "0"
+        res = texts_ready(pg, {"gv-kymo": TITLES["gv-kymo"], "gv-spectrum": "spectrum"})
+        assert not layout_problems(res)
+        # one row: kymograph, particles, spectrum left to right, their tops level
+        kymo = next(t["clip"] for t in res["texts"] if t["group"] == "gv-kymo")
+        spec = next(t["clip"] for t in res["texts"] if t["group"] == "gv-spectrum")
+        parts = pg.evaluate("(() => { const r = window.__gvDeep('.gv-particles')"
+                            ".getBoundingClientRect(); return [r.left, r.top, r.right, "
+                            "r.bottom]; })()")
+        assert kymo[2] <= parts[0] + TOUCH and parts[2] <= spec[0] + TOUCH, (kymo, parts, spec)
+        assert abs(spec[1] - kymo[1]) < 5 and parts[2] - parts[0] >= w
+        assert spec[2] <= res["width"]
+        # the restitution menu: a new run with the wet rule, on the server
+        pg.locator(".gv-restitution select").select_option("wet")
+        for _ in range(240):
+            runs = status(served)["runs"]
+            if runs and runs[0]["restitution"] == "wet" and runs[0]["n"] == 480:
+                break
+            pg.wait_for_timeout(250)
+        assert runs[0]["restitution"] == "wet" and runs[0]["event_cap_hits"] == 0
+    finally:
+        pg.close()
