@@ -97,16 +97,21 @@ def preset_box(name):
 def preset_labels():
     """Menu label -> preset name, one per ``sim.PRESETS`` entry, then ``custom``.
 
-    Shortest pipe first, by name within one length; a preset outside the
-    default cell names its Lz. E.g. ``"(b) St' = 10, N = 30": "b"``,
-    ``"(b1280) St' = 10, N = 480, Lz = 1280": "b1280"``.
+    Shortest pipe first, by name within one length. A preset outside the
+    default cell is named after the paper run whose St' it takes (its name
+    without the trailing digits) and its Lz and N; the label stays short
+    enough for the sidebar. E.g. ``"(b) St' = 10, N = 30": "b"``,
+    ``"(b) in Lz = 1280, N = 480": "b1280"``.
     """
     lz0 = SimParams().box[2]
     out = {}
     for k in sorted(sim.PRESETS, key=lambda k: (preset_box(k)[2], k)):
         p, lz = sim.PRESETS[k], preset_box(k)[2]
-        label = f"({k}) St' = {st_label(p['st']).replace('∞', 'inf')}, N = {p['n']}"
-        out[label + ("" if lz == lz0 else f", Lz = {lz:g}")] = k
+        if lz == lz0:
+            label = f"({k}) St' = {st_label(p['st']).replace('∞', 'inf')}, N = {p['n']}"
+        else:
+            label = f"({k.rstrip('0123456789') or k}) in Lz = {lz:g}, N = {p['n']}"
+        out[label] = k
     out[CUSTOM] = CUSTOM
     return out
 

@@ -45,7 +45,7 @@ def test_long_pipe_presets_keep_the_papers_density_and_run_b():
         assert (p.st, p.n, p.box) == (10.0, n, (6.0, 2.0, lz))
         assert p.n == 0.375 * lz
         label = next(k for k, v in preset_labels().items() if v == name)
-        assert label == f"({name}) St' = 10, N = {n}, Lz = {lz:g}"
+        assert label == f"(b) in Lz = {lz:g}, N = {n}"
         # the URL argument gives the same run, with the default hydro menu entry
         q = params_from_args({"preset": name})
         assert (q.st, q.n, q.box) == (p.st, p.n, p.box)

@@ -216,7 +216,7 @@ def test_long_pipe_preset_runs_in_its_cell_with_wide_slabs_and_wrapped_particles
 
     pump(dash, lambda: float(readout(dash, "gv-time")) > 0.5, what="time to advance")
     gen = dash.session.buffer.latest().generation
-    dash.controls.preset.value = "(b1280) St' = 10, N = 480, Lz = 1280"
+    dash.controls.preset.value = "(b) in Lz = 1280, N = 480"
     pump(dash, lambda: (lambda s: s.generation > gen and s.status == "running"
                         and s.time > 1.0)(dash.session.buffer.latest()),
          timeout=60, what="the long pipe running")
