@@ -33,6 +33,8 @@ MIN_SAMPLES = 256
 VC_ROWS = 2048
 #: Most samples per spectrum: the paper's record length.
 MAX_SAMPLES = 16384
+#: A live analysis that took t seconds waits IDLE_FACTOR * t before the next.
+IDLE_FACTOR = 4.0
 
 
 def _largest_power_of_two(n):
@@ -109,7 +111,10 @@ class AnalysisWorker:
     picks up the newest result.
 
     Live mode: every ``every`` seconds, if the buffer holds new samples, the
-    samples since the last change of St' (at most 16384) are analysed.
+    samples since the last change of St' (at most 16384) are analysed; an
+    analysis that took t seconds waits at least ``IDLE_FACTOR * t`` before
+    the next, so that it never takes more than a fifth of the time (the
+    320 slabs of a 1280-a pipe took 0.5 s per analysis, measured).
     Replay mode (:meth:`submit`): the arrays given are analysed once.
 
     Parameters
@@ -176,6 +181,8 @@ class AnalysisWorker:
     def _main(self):
         import time as _time
         lower_this_thread()  # the simulation thread first (app.threads)
+        # loaded before the first analysis, so that its time is not the import's
+        import granviz.analysis.spectra  # noqa: F401
 
         last_key = None
         next_live = 0.0
@@ -195,8 +202,11 @@ class AnalysisWorker:
                         key = ("live", snap.generation, snap.segment_start, snap.n_samples)
                         if key != last_key:
                             last_key = key
-                            next_live = _time.monotonic() + self.every
+                            t0 = _time.monotonic()
+                            next_live = t0 + self.every
                             self._analyse_live(snap, key)
+                            t1 = _time.monotonic()
+                            next_live = max(next_live, t1 + IDLE_FACTOR * (t1 - t0))
                 self.error = None
             except Exception as exc:  # keep the session alive; the UI shows it
                 self.error = f"analysis failed: {exc!r}"

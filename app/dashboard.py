@@ -72,6 +72,11 @@ MAX_KYMO_COLUMNS = 400
 DEFAULT_HISTORY = 2 ** 17
 #: Windows longer than this many samples are redrawn once a second only.
 LONG_WINDOW_ROWS = 12000
+#: Most kymograph cells (columns x z bins) sent to the browser per second:
+#: twice the paper's cell at 5 Hz (400 x 80), so its kymograph is never held
+#: back; a long pipe's image (320 bins) is redrawn at 2.5 Hz instead of
+#: sending four times the data to a browser that shares the cores.
+KYMO_CELLS_PER_S = 2 * 5 * MAX_KYMO_COLUMNS * 80
 
 
 class Dashboard:
@@ -138,6 +143,7 @@ class Dashboard:
         self._analysis_key = None
         self._replay_analysis_key = None
         self._last_kymo_push = -1e9
+        self._kymo_cells = 0
         self._analysis = None
         self._kymo_vmax = 1.0
         self._last_status = None
@@ -557,6 +563,7 @@ class Dashboard:
             # a long window means copying and averaging up to 2**17 rows:
             # once a second is plenty for a picture that moves that little
             every = 0.0 if rows is not None and rows <= LONG_WINDOW_ROWS else 1.0
+            every = max(every, self._kymo_cells / KYMO_CELLS_PER_S)
             now = _time.monotonic()
             if (snap.version != self._last_kymo_version
                     and now - self._last_kymo_push >= every):
@@ -599,6 +606,7 @@ class Dashboard:
             k = k[off:off + n].reshape(-1, m, k.shape[1]).mean(axis=1)
         if len(k):
             self._kymo_vmax = max(self._kymo_vmax, float(np.max(k)))
+        self._kymo_cells = k.size
         self.panels.kymo_plot.update(t, k, self._lz_now, self._kymo_vmax)
         self.n_kymo_updates += 1
 

@@ -558,10 +558,11 @@ class ParticleRenderer:
     radius : float
         Sphere radius in a.
     resolution : int, optional
-        Sphere tessellation. Default: 16, or 8 where a sphere is drawn less
-        than :data:`_SMALL_SPHERE_PX` across (the long pipe's columns: at 480
-        spheres a frame took Mesa's software rasteriser 131 ms at 16, 45 ms
-        at 8, measured).
+        Sphere tessellation. Default: 16, or 6 where a sphere is drawn less
+        than :data:`_SMALL_SPHERE_PX` across (the long pipe's columns, where
+        spheres 6 px across look the same at 6 as at 16: at 480 spheres a
+        frame took Mesa's software rasteriser 96 ms at 16, 28-32 ms at 8 and
+        20 ms at 6, measured in one run).
     density_radius : float
         Counting radius of :func:`local_density`, in a.
     multi_samples : int
@@ -603,7 +604,7 @@ class ParticleRenderer:
             raise ValueError(f"clim must be (low, high) with low < high, got {clim!r}")
         self.clim = clim
         if resolution is None:
-            resolution = 16 if 2 * self.radius * self.pixels_per_a >= _SMALL_SPHERE_PX else 8
+            resolution = 16 if 2 * self.radius * self.pixels_per_a >= _SMALL_SPHERE_PX else 6
         self.resolution = int(resolution)
         self.density_radius = float(density_radius)
         if not (np.isfinite(self.density_radius) and self.density_radius > 0):

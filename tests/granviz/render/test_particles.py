@@ -409,7 +409,7 @@ def test_long_pipe_picture_puts_each_sphere_in_its_column_and_labels_them():
     size = picture_size(LONG, PANEL_H, 200, PANEL_MAX_W)
     r = ParticleRenderer(LONG, window_size=size)
     try:
-        assert r.layout.n_columns == 8 and r.resolution == 8      # spheres ~6 px across
+        assert r.layout.n_columns == 8 and r.resolution == 6      # spheres ~6 px across
         assert r.column_labels[:4] == ["0", "160", "160", "320"]
         assert r.column_labels[-1] == "1280"
         # the columns lie inside the picture, side by side, left to right in z
