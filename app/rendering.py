@@ -25,7 +25,7 @@ import time as _time
 
 import numpy as np
 
-from .threads import lower_this_thread
+from .threads import RENDER_NICE, lower_this_thread
 
 __all__ = ["RenderWorker", "RenderedFrame", "encode_png"]
 
@@ -152,7 +152,7 @@ class RenderWorker:
 
     def _main(self):
         renderer = None
-        lower_this_thread()  # the simulation thread first (app.threads)
+        lower_this_thread(RENDER_NICE)  # the simulation thread first (app.threads)
         last_key = None
         try:
             while not self._stop.is_set():

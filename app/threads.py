@@ -19,10 +19,18 @@ import os
 import sys
 import threading
 
-__all__ = ["PRESENTATION_NICE", "lower_this_thread", "thread_nice"]
+__all__ = ["PRESENTATION_NICE", "RENDER_NICE", "lower_this_thread", "thread_nice"]
 
-#: Nice increment of the render and analysis threads.
+#: Nice increment of the analysis and recorder threads.
 PRESENTATION_NICE = 10
+#: Nice increment of the render thread: smaller, because its frames are
+#: what the page shows moving. On 2 cores shared with other processes (load
+#: 4-7; ``dashboard_bench --hydro auto``, 2 rounds, two interleaved runs
+#: each) the particle image changed per second at +5 / +10: 5.0, 5.0 / 4.0,
+#: 4.5 with preset b320; 4.0, 4.0 / 3.6, 3.5 with b1280; 4.7, 4.8 / 4.3, 4.2
+#: in the paper's cell, whose simulation ran as fast (0.56, 0.62 / 0.61,
+#: 0.60 of the stand-alone loop).
+RENDER_NICE = 5
 
 
 def lower_this_thread(increment=PRESENTATION_NICE):

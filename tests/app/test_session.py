@@ -112,11 +112,12 @@ def test_saved_run_is_the_standalone_run_and_resumes(tmp_path):
 @pytest.mark.skipif(not sys.platform.startswith("linux"),
                     reason="per-thread nice values exist on Linux only")
 def test_presentation_threads_yield_to_the_simulation():
-    """The render and analysis threads run PRESENTATION_NICE nice levels
-    below the simulation thread, which keeps the process's priority."""
+    """The analysis thread runs PRESENTATION_NICE nice levels and the render
+    thread RENDER_NICE below the simulation thread, which keeps the
+    process's priority."""
     import os
 
-    from app.threads import PRESENTATION_NICE, thread_nice
+    from app.threads import PRESENTATION_NICE, RENDER_NICE, thread_nice
 
     base = os.getpriority(os.PRIO_PROCESS, 0)
     s = DashboardSession(FAST, window_size=(64, 160)).start()
@@ -126,7 +127,6 @@ def test_presentation_threads_yield_to_the_simulation():
         nice = {t.name: thread_nice(t.native_id) for t in s.threads()}
     finally:
         s.stop()
-    want = min(19, base + PRESENTATION_NICE)
     assert nice["granviz-sim"] == base
-    assert nice["granviz-render"] == want
-    assert nice["granviz-analysis"] == want
+    assert nice["granviz-render"] == min(19, base + RENDER_NICE) > base
+    assert nice["granviz-analysis"] == min(19, base + PRESENTATION_NICE)
