@@ -152,7 +152,7 @@ class SpectrumPlot:
         self._fit([1.0, 100.0], nan2)
         self._marks([np.nan], [np.nan])
         self._labels([np.nan], [np.nan], [""])
-        self._head([1.2], [1.0], [_wrap(note, 36)])
+        self._head([1.2], [1.0], [_wrap(note, 30)])
         self.figure.x_range.update(start=1.0, end=100.0)
         self.figure.y_range.update(start=0.1, end=10.0)
         self.figure.title.text = "spectrum of slab densities"
