@@ -217,7 +217,10 @@ def test_analyses_read_a_strided_file(tmp_path):
     assert mb["V_c"] == pytest.approx(ma["V_c"], rel=0.02)
     assert mb["collision_rate"] == ma["collision_rate"]
     assert mb["dt_frame"] == pytest.approx(6.0) and mb["n_frames"] >= 100
-    assert math.isfinite(mb["cluster_lifetime"]) and math.isfinite(mb["pattern_persistence"])
+    # (this run's pattern outlasts its short record on main: persistence inf in both files)
+    assert math.isfinite(mb["cluster_lifetime"])
+    assert mb["pattern_persistence"] == ma["pattern_persistence"] or (
+        mb["pattern_persistence"] == pytest.approx(ma["pattern_persistence"], rel=0.05))
     fa, fb = analyze_file(str(full), None), analyze_file(str(strided), None)
     assert fb["alpha"] == fa["alpha"] and fb["V_c"] == pytest.approx(fa["V_c"], rel=0.02)
     pa, pb = analyze_pipe_run(full, t_skip=300.0), analyze_pipe_run(strided, t_skip=300.0)
