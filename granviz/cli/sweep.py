@@ -3,12 +3,16 @@
 Each (St', N, seed) is one task and one run file in ``--out``; finished
 files are skipped, partial ones resumed, lost workers' tasks retried (see
 :mod:`granviz.studies.sweep`). Writes ``summary.json``, ``summary.md`` and
-``phase_diagram.png`` to ``--out``.
+``phase_diagram.png`` to ``--out``; with ``--assets DIR`` also
+``phase_diagram.png`` and ``phase_diagram.json`` to DIR (the repository's
+``assets``: the dashboard's phase-diagram panel shows that JSON).  Run again
+on a finished ``--out``, every run is skipped and only analysed.
 """
 
 from __future__ import annotations
 
 import math
+import os
 
 from granviz.cli.args import CommandError, positive_int, st_value
 
@@ -38,6 +42,9 @@ def add_arguments(p):
                    help="extra attempts of a run after an error or lost workers (default 3)")
     p.add_argument("--n-last", type=int, default=None, metavar="N",
                    help="samples of each spectrum (default 16384 or the largest power of two)")
+    p.add_argument("--assets", metavar="DIR", default=None,
+                   help="also write phase_diagram.png and phase_diagram.json to DIR "
+                        "(e.g. the repository's assets, which granviz serve shows)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -49,14 +56,22 @@ def main(args):
         raise CommandError("--workers sizes the LocalCluster; it makes no sense with --scheduler")
     if args.t_end is not None and not (math.isfinite(args.t_end) and args.t_end > 0):
         raise CommandError(f"--t-end must be a positive time, got {args.t_end:g}")
+    if args.assets is not None and os.path.exists(args.assets) \
+            and not os.path.isdir(args.assets):
+        # known before hours of runs, not after them
+        raise CommandError(f"--assets {args.assets} is not a directory")
     try:
         s = run_sweep(args.out, args.st, args.n, seeds=args.seeds, t_end=args.t_end,
                       scheduler=args.scheduler, n_workers=args.workers, hydro=args.hydro,
                       dt=args.dt, retries=args.retries, n_last=args.n_last,
-                      progress=not args.no_progress)
+                      progress=not args.no_progress, assets=args.assets)
     except (ValueError, RunFileError) as exc:
         raise CommandError(str(exc)) from None
+    except OSError as exc:
+        raise CommandError(f"cannot write the summary: {exc}") from None
     print(summary_markdown(s))
-    print(f"scheduler {s['scheduler']}; wrote {s['paths']['json']}, {s['paths']['md']}, "
-          f"{s['paths']['png']}")
+    paths = s["paths"]
+    extra = "".join(f", {paths[k]}" for k in ("assets_png", "assets_json") if k in paths)
+    print(f"scheduler {s['scheduler']}; wrote {paths['json']}, {paths['md']}, "
+          f"{paths['png']}{extra}")
     return 1 if s["failed"] else 0

@@ -19,7 +19,7 @@ from granviz.runs.runfile import open_run
 __all__ = ["measure_run"]
 
 
-def measure_run(path, t_start=None, gap=LINK_GAP):
+def measure_run(path, t_start=None, gap=LINK_GAP, t_end=None):
     """All measures of :mod:`granviz.analysis.clusters` for one run file.
 
     Parameters
@@ -32,6 +32,10 @@ def measure_run(path, t_start=None, gap=LINK_GAP):
         transient from the random start is left out).
     gap : float
         Link gap of the clusters, a.
+    t_end : float, optional
+        Measure up to this time, a/U0 (frames, samples and kymograph rows
+        with t <= t_end; default the whole file, e.g. when a longer run
+        already stood in the file's place).
 
     Returns
     -------
@@ -61,23 +65,29 @@ def measure_run(path, t_start=None, gap=LINK_GAP):
         params = rf.params
         box = rf.box
         ft = rf.frame_times
-        t_last = float(rf.sample_times[-1]) if rf.n_samples else math.nan
-        t0 = 0.5 * t_last if t_start is None else float(t_start)
-        sel = ft >= t0 - 1e-9
-        if np.count_nonzero(sel) < 2:
-            raise ValueError(f"{rf.path} has {int(np.count_nonzero(sel))} particle frame(s) "
-                             f"from t = {t0:g}; measure_run needs at least 2")
-        i0 = int(np.flatnonzero(sel)[0])
-        pos = rf.positions[i0:]
-        vel = rf.velocities[i0:]
-        ft = ft[i0:]
         st = rf.sample_times
-        keep = st >= t0 - 1e-9
+        t1 = math.inf if t_end is None else float(t_end) + 1e-9
+        if math.isnan(t1):
+            raise ValueError("t_end must be a time in a/U0, got nan")
+        in_end = st <= t1
+        t_last = float(st[in_end][-1]) if np.any(in_end) else math.nan
+        t0 = 0.5 * t_last if t_start is None else float(t_start)
+        sel = (ft >= t0 - 1e-9) & (ft <= t1)
+        if np.count_nonzero(sel) < 2:
+            upto = "" if t_end is None else f" to t = {float(t_end):g}"
+            raise ValueError(f"{rf.path} has {int(np.count_nonzero(sel))} particle frame(s) "
+                             f"from t = {t0:g}{upto}; measure_run needs at least 2")
+        i0, i1 = int(np.flatnonzero(sel)[0]), int(np.flatnonzero(sel)[-1]) + 1
+        pos = rf.positions[i0:i1]
+        vel = rf.velocities[i0:i1]
+        ft = ft[i0:i1]
+        keep = (st >= t0 - 1e-9) & in_end
         ncoll = rf.n_collisions[keep]
         stimes = st[keep]
         vbar = rf.v_bar[keep]
         slab = rf.slab_density[keep]
-        kymo = rf.kymograph[rf.kymograph_times >= t0 - 1e-9]
+        kt = rf.kymograph_times
+        kymo = rf.kymograph[(kt >= t0 - 1e-9) & (kt <= t1)]
         dt_k = rf.kymograph_dt  # rows may be every few samples
         sampling = rf.sampling
         wall = rf.wall_positions

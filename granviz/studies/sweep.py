@@ -6,8 +6,19 @@ completion with :func:`granviz.runs.campaign.ensure_run` (written as
 ``<file>.part`` and renamed when complete, so a file without ``.part`` is
 always a finished run; an existing complete file is skipped; a partial file
 is resumed from its last checkpoint, bitwise the uninterrupted trajectory),
-then analyses it (:func:`granviz.paper.table2.analyze_run`) and returns plain
-numbers.
+then analyses it (:func:`granviz.paper.table2.analyze_run`: V_c, V-bar,
+alpha, f_c, f_s over the spectral record; and
+:func:`granviz.runs.measures.measure_run` over the same window: the
+largest cluster's fraction of the spheres) and returns plain numbers.
+
+A summary (``summary.json``, schema ``granviz.sweep``) holds every run's
+numbers and the cells' means +- standard errors over seeds; version 2 added
+``largest_cluster_fraction``.  :func:`load_summary` reads every version (a
+quantity an older summary lacks reads as NaN and is drawn and written as
+"n/a"); :func:`write_phase_diagram_assets` puts ``phase_diagram.png`` and
+``phase_diagram.json`` into a directory such as the repository's
+``assets`` (``granviz sweep ... --assets DIR``), where ``granviz serve``
+finds the diagram for the dashboard's phase-diagram panel.
 
 Worker loss.  When a worker process dies mid-task, Dask's scheduler
 reschedules the task on another worker (up to
@@ -45,10 +56,30 @@ from granviz.studies.tasks import (
 )
 
 __all__ = ["sweep_specs", "run_sweep", "summarize_sweep", "summary_markdown",
-           "phase_diagram_figure", "default_cluster_size"]
+           "phase_diagram_figure", "default_cluster_size", "load_summary",
+           "normalize_summary", "write_phase_diagram_assets", "CELL_QUANTITIES",
+           "SCHEMA", "SCHEMA_VERSION", "PHASE_QUANTITIES"]
 
-#: Quantities of a sweep cell, per seed and as mean +- standard error.
-CELL_QUANTITIES = ("V_c", "V_bar", "V_c_over_V_bar", "alpha", "f_c_over_f0", "f_s_over_f0")
+#: Quantities of a sweep cell, per seed and as mean +- standard error:
+#: V_c, V_bar (U0), their ratio, alpha, f_c / f0, f_s / f0 (Table II's), and
+#: the largest cluster's fraction of the N spheres (1, mean over frames).
+CELL_QUANTITIES = ("V_c", "V_bar", "V_c_over_V_bar", "alpha", "f_c_over_f0", "f_s_over_f0",
+                   "largest_cluster_fraction")
+
+#: ``schema`` of a sweep summary.
+SCHEMA = "granviz.sweep"
+#: Version of that schema written now (2: ``largest_cluster_fraction``
+#: added; version 1 summaries are read with it NaN).
+SCHEMA_VERSION = 2
+
+#: The phase diagram's maps: quantity -> (title, colour map, colour limits or
+#: None for the values' own range), in the order drawn.  The fraction is
+#: drawn on 0..1 so that diagrams of two sweeps compare.
+PHASE_QUANTITIES = {
+    "alpha": (r"$\alpha$ (slope of S(f))", "viridis", None),
+    "V_c_over_V_bar": (r"$V_c / \bar V$", "magma", None),
+    "largest_cluster_fraction": ("largest-cluster fraction", "cividis", (0.0, 1.0)),
+}
 
 
 def _st_tag(st):
@@ -105,9 +136,38 @@ def sweep_specs(out_dir, st_values, n_values, seeds=3, hydro="sd", dt=None, firs
 
 
 def _sweep_task(label, seed, params, t_end, path, n_last):
-    """One grid point and seed: run (or skip, or resume) and analyse; plain numbers out."""
+    """One grid point and seed: run (or skip, or resume) and analyse; plain numbers out.
+
+    Parameters
+    ----------
+    label : str
+        ``st<St'>_n<N>``.
+    seed : int
+    params : sim.SimParams
+    t_end : float
+        Run length, a/U0.
+    path : str
+        The run file.
+    n_last : int or None
+        Samples of the spectral record (:func:`granviz.paper.table2.analyze_run`).
+
+    Returns
+    -------
+    dict
+        The run's identity and status, and the :data:`CELL_QUANTITIES`
+        (NaN where not measurable, with a ``note``).  V_c, V_bar, alpha,
+        f_c / f0 and f_s / f0 come from :func:`granviz.paper.table2.analyze_run`
+        over the spectral record (the last ``n_last`` samples up to
+        ``t_end``); ``largest_cluster_fraction`` from
+        :func:`granviz.runs.measures.measure_run` over the same window: its
+        particle frames from ``t_spectrum_start`` (stored as
+        ``cluster_t_start``, a/U0) to ``t_end``, so the transient is left out
+        by the same rule (at the default run length the record starts at
+        3004.8 a/U0, just after :data:`granviz.paper.table1.TRANSIENT_ALLOWANCE`).
+    """
     from granviz.paper.table2 import analyze_run
     from granviz.runs.campaign import ensure_run
+    from granviz.runs.measures import measure_run
 
     try:
         from distributed import get_worker
@@ -132,7 +192,15 @@ def _sweep_task(label, seed, params, t_end, path, n_last):
     out.update(V_c=vc, V_bar=vb, V_c_over_V_bar=vc / vb if vb else math.nan,
                alpha=a["alpha"], alpha_err=a["alpha_err"], f_c_over_f0=a["f_c_over_f0"],
                f_s_over_f0=a["f_s_over_f0"], n_last=a["n_last"], note=a["note"],
-               transient=a["transient"])
+               transient=a["transient"], cluster_t_start=a["t_spectrum_start"])
+    try:
+        m = measure_run(path, t_start=a["t_spectrum_start"], t_end=t_end)
+        out["largest_cluster_fraction"] = m["largest_cluster_fraction"]
+        out["cluster_frames"] = m["n_frames"]
+    except ValueError as exc:
+        out["largest_cluster_fraction"] = math.nan
+        out["cluster_frames"] = 0
+        out["note"] = "; ".join(x for x in (out["note"], f"no cluster fraction: {exc}") if x)
     return out
 
 
@@ -142,7 +210,7 @@ def _task_key(spec):
 
 def run_sweep(out_dir, st_values, n_values, seeds=3, t_end=None, scheduler=None,
               n_workers=None, hydro="sd", dt=None, retries=3, n_last=None, progress=True,
-              on_submit=None):
+              on_submit=None, assets=None):
     """Run a St' x N grid on Dask distributed and write its summary.
 
     Parameters
@@ -169,12 +237,16 @@ def run_sweep(out_dir, st_values, n_values, seeds=3, t_end=None, scheduler=None,
     on_submit : callable, optional
         ``on_submit(client, futures)`` once all tasks are submitted (tests use it
         to kill a worker mid-sweep).
+    assets : str or os.PathLike, optional
+        Also write ``phase_diagram.png`` and ``phase_diagram.json`` there
+        (:func:`write_phase_diagram_assets`), e.g. the repository's ``assets``.
 
     Returns
     -------
     dict
         The summary (as written to ``summary.json``, before :func:`json_safe`),
-        with ``scheduler`` (address used) and ``paths``.
+        with ``scheduler`` (address used) and ``paths`` (``json``, ``md``,
+        ``png``, and ``assets_png``, ``assets_json`` with ``assets``).
     """
     import json
 
@@ -205,6 +277,9 @@ def run_sweep(out_dir, st_values, n_values, seeds=3, t_end=None, scheduler=None,
                            "alpha": "per seed: mean over 4 segments of its record, fitted "
                                     "between its own f_c and f_s; cell: mean +- standard "
                                     "error over seeds",
+                           "largest_cluster_fraction": "per seed: mean over the particle "
+                                    "frames of the spectral record's window (gaps < 0.2 a "
+                                    "link); cell: mean +- standard error over seeds",
                            "wall_time_s": _time.perf_counter() - wall0}
     summary["scheduler"] = address
     summary["workers"] = workers_seen
@@ -217,6 +292,9 @@ def run_sweep(out_dir, st_values, n_values, seeds=3, t_end=None, scheduler=None,
     atomic_write(paths["md"], summary_markdown(summary))
     from granviz.render.figures import fig_to_png_bytes
     atomic_write(paths["png"], fig_to_png_bytes(phase_diagram_figure(summary)), binary=True)
+    if assets is not None:
+        written = write_phase_diagram_assets(summary, assets)
+        paths.update(assets_png=written["png"], assets_json=written["json"])
     summary["paths"] = paths
     return summary
 
@@ -227,7 +305,9 @@ def summarize_sweep(runs, st_values=None, n_values=None):
     Parameters
     ----------
     runs : list of dict
-        Task results (``st``, ``n``, ``seed`` and the :data:`CELL_QUANTITIES`).
+        Task results (``st``, ``n``, ``seed`` and the :data:`CELL_QUANTITIES`;
+        a quantity a run lacks, as in runs of older sweeps, or holds as None
+        counts as NaN: left out of the mean).
     st_values, n_values : sequence, optional
         Grid axes (default: those found in ``runs``); sorted, ``inf`` last.
 
@@ -251,26 +331,214 @@ def summarize_sweep(runs, st_values=None, n_values=None):
             for q in CELL_QUANTITIES:
                 cell[q] = seed_stat([r.get(q, math.nan) for r in rs], "seeds")
             cells.append(cell)
-    return {"schema": "granviz.sweep", "schema_version": 1, "st_values": st_axis,
+    return {"schema": SCHEMA, "schema_version": SCHEMA_VERSION, "st_values": st_axis,
             "n_values": n_axis, "runs": list(runs), "cells": cells}
 
 
+def _num(x):
+    """A summary's number as float: None (JSON's NaN) and unreadable values -> NaN."""
+    if x is None:
+        return math.nan
+    if isinstance(x, str):
+        x = x.strip().lower()
+        return math.inf if x in ("inf", "+inf") else -math.inf if x == "-inf" else math.nan
+    try:
+        return float(x)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def _empty_stat():
+    return {"mean": math.nan, "err": math.nan, "values": [], "n": 0, "method": "seeds"}
+
+
+def normalize_summary(summary):
+    """A sweep summary of any schema version, with numbers as floats and every quantity.
+
+    Parameters
+    ----------
+    summary : dict
+        From :func:`summarize_sweep`, :func:`run_sweep` or a ``summary.json``
+        (where NaN is None and inf is "inf").
+
+    Returns
+    -------
+    dict
+        A copy: ``st_values`` (float, inf last), ``n_values`` (int), and
+        ``cells`` whose ``st`` (float), ``n`` (int), ``n_seeds`` and one
+        :func:`granviz.paper.table2.seed_stat` dict per
+        :data:`CELL_QUANTITIES` with float ``mean`` and ``err``; a quantity
+        the summary does not hold (``largest_cluster_fraction`` before
+        schema version 2) is NaN with no values.  Other keys are kept.
+
+    Raises
+    ------
+    ValueError
+        Not a ``granviz.sweep`` summary, a newer schema version, a missing
+        key, or a cell off the grid.
+    """
+    if not isinstance(summary, dict):
+        raise ValueError(f"a sweep summary must be a dict, got {type(summary).__name__}")
+    if summary.get("schema") != SCHEMA:
+        raise ValueError(f"not a sweep summary: schema {summary.get('schema')!r}, "
+                         f"expected {SCHEMA!r}")
+    ver = summary.get("schema_version")
+    if isinstance(ver, bool) or not isinstance(ver, int) or not 1 <= ver <= SCHEMA_VERSION:
+        raise ValueError(f"sweep summary schema_version {ver!r} is not one of "
+                         f"1..{SCHEMA_VERSION} (a newer granviz wrote it?)")
+    for key in ("st_values", "n_values", "cells"):
+        if not isinstance(summary.get(key), list):
+            raise ValueError(f"sweep summary has no list {key!r}")
+    out = dict(summary)
+    out["st_values"] = sorted(_num(s) for s in summary["st_values"])
+    try:
+        out["n_values"] = sorted(int(n) for n in summary["n_values"])
+    except (TypeError, ValueError):
+        raise ValueError(f"sweep summary n_values must be integers, got "
+                         f"{summary['n_values']!r}") from None
+    if any(math.isnan(s) for s in out["st_values"]):
+        raise ValueError(f"sweep summary st_values must be numbers, got "
+                         f"{summary['st_values']!r}")
+    cells = []
+    for c in summary["cells"]:
+        try:
+            st, n = _num(c["st"]), int(c["n"])
+        except (KeyError, TypeError, ValueError):
+            raise ValueError(f"sweep summary cell without St' and N: {c!r}") from None
+        if st not in out["st_values"] or n not in out["n_values"]:
+            raise ValueError(f"sweep summary cell St' = {st:g}, N = {n} is off its grid")
+        cell = dict(c, st=st, n=n, n_seeds=int(c.get("n_seeds") or 0))
+        for q in CELL_QUANTITIES:
+            stat = c.get(q)
+            if isinstance(stat, dict):
+                cell[q] = dict(stat, mean=_num(stat.get("mean")), err=_num(stat.get("err")))
+            else:
+                cell[q] = _empty_stat()
+        cells.append(cell)
+    out["cells"] = cells
+    return out
+
+
+def load_summary(path):
+    """Read a sweep summary (any schema version) from a JSON file or a sweep directory.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        ``summary.json`` / ``phase_diagram.json``, or a directory holding
+        ``summary.json``.
+
+    Returns
+    -------
+    dict
+        :func:`normalize_summary` of the file.
+
+    Raises
+    ------
+    ValueError
+        The file is missing, not JSON or not a sweep summary (the message
+        names the file).
+    """
+    import json
+
+    path = os.fspath(path)
+    if os.path.isdir(path):
+        path = os.path.join(path, "summary.json")
+    try:
+        with open(path, encoding="utf-8") as fh:
+            data = json.load(fh)
+    except OSError as exc:
+        raise ValueError(f"cannot read the sweep summary {path}: {exc.strerror or exc}") \
+            from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path} is not JSON: {exc}") from None
+    try:
+        return normalize_summary(data)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
+
+
+def write_phase_diagram_assets(source, out_dir):
+    """Write ``phase_diagram.png`` and ``phase_diagram.json`` of a sweep into ``out_dir``.
+
+    Both are made in memory first and each file is then replaced atomically
+    (:func:`granviz.studies.tasks.atomic_write`: a reader never sees part of
+    one), the PNG first, so a new JSON always has its new PNG beside it.  On
+    bad input nothing is written.
+
+    Parameters
+    ----------
+    source : dict or str or os.PathLike
+        A summary (:func:`run_sweep`, :func:`summarize_sweep`), its
+        ``summary.json``, or the finished sweep's directory.
+    out_dir : str or os.PathLike
+        Target directory (created if missing), e.g. the repository's ``assets``.
+
+    Returns
+    -------
+    dict
+        ``png``, ``json``: the paths written.
+
+    Raises
+    ------
+    ValueError
+        ``source`` is no readable sweep summary.
+    OSError
+        A file cannot be written (the temporary file is removed).
+    """
+    import json
+
+    from granviz.render.figures import fig_to_png_bytes
+
+    summary = (normalize_summary(source) if isinstance(source, dict)
+               else load_summary(source))
+    summary.pop("paths", None)  # this machine's files, not part of the result
+    png = fig_to_png_bytes(phase_diagram_figure(summary))
+    text = json.dumps(json_safe(summary), indent=1, allow_nan=False)
+    out_dir = os.fspath(out_dir)
+    os.makedirs(out_dir, exist_ok=True)
+    paths = {"png": os.path.join(out_dir, "phase_diagram.png"),
+             "json": os.path.join(out_dir, "phase_diagram.json")}
+    atomic_write(paths["png"], png, binary=True)
+    atomic_write(paths["json"], text)
+    return paths
+
+
 def summary_markdown(summary):
-    """The cells of a sweep summary as a Markdown table."""
+    """The cells of a sweep summary as a Markdown table.
+
+    Parameters
+    ----------
+    summary : dict
+        Any schema version (:func:`normalize_summary`); a quantity it lacks
+        shows as "n/a".
+
+    Returns
+    -------
+    str
+        A heading line, the table (St', N, seeds, V_c, V-bar, V_c / V-bar,
+        alpha, largest-cluster fraction: mean ± standard error over seeds)
+        and the failed runs, if any.
+    """
     from granviz.paper.report import format_value
-    cols = ["St'", "N", "seeds", "V_c (U0)", "V-bar (U0)", "V_c / V-bar", "alpha"]
+    summary = normalize_summary(summary)
+    cols = ["St'", "N", "seeds", "V_c (U0)", "V-bar (U0)", "V_c / V-bar", "alpha",
+            "largest cluster"]
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for c in summary["cells"]:
         st = c["st"]
         lines.append("| " + " | ".join([
-            "inf" if (isinstance(st, str) or math.isinf(st)) else f"{st:g}", str(c["n"]),
+            _st_tag(st), str(c["n"]),
             str(c["n_seeds"]), format_value(c["V_c"]["mean"], c["V_c"]["err"]),
             format_value(c["V_bar"]["mean"], c["V_bar"]["err"]),
             format_value(c["V_c_over_V_bar"]["mean"], c["V_c_over_V_bar"]["err"], ".2f"),
-            format_value(c["alpha"]["mean"], c["alpha"]["err"], ".2f")]) + " |")
+            format_value(c["alpha"]["mean"], c["alpha"]["err"], ".2f"),
+            format_value(c["largest_cluster_fraction"]["mean"],
+                         c["largest_cluster_fraction"]["err"], ".2f")]) + " |")
     s = summary.get("settings", {})
     head = (f"Sweep over St' x N (hydro {s.get('hydro', '?')}, t_end {s.get('t_end', '?')} a/U0, "
-            f"{s.get('seeds', '?')} seed(s) per point; mean ± standard error over seeds).\n\n")
+            f"{s.get('seeds', '?')} seed(s) per point; mean ± standard error over seeds; "
+            f"largest cluster: its fraction of the N spheres).\n\n")
     tail = ""
     if summary.get("failed"):
         failed = summary["failed"].items()
@@ -279,44 +547,49 @@ def summary_markdown(summary):
 
 
 def phase_diagram_figure(summary):
-    """alpha and V_c / V-bar over St' x N: two annotated heat maps.
+    """alpha, V_c / V-bar and the largest-cluster fraction over St' x N: three heat maps.
 
     Parameters
     ----------
     summary : dict
-        From :func:`summarize_sweep` (or :func:`run_sweep`).
+        From :func:`summarize_sweep` (or :func:`run_sweep`, or
+        :func:`load_summary`; any schema version).
 
     Returns
     -------
     matplotlib.figure.Figure
-        Two axes: alpha (left), V_c / V-bar (right); St' on x (categorical,
-        inf last), N on y; cells without a value are grey and say "n/a".
+        Three axes, in the order of :data:`PHASE_QUANTITIES`: alpha,
+        V_c / V-bar, largest-cluster fraction (side by side; one above the
+        other beyond 4 St' values), then their three colour bars.  St' on x
+        (categorical, inf last), N on y; each cell says mean ± standard
+        error over seeds; cells without a value are grey and say "n/a".
     """
     from matplotlib import colormaps
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    st_axis = [float(s) if not isinstance(s, str) else math.inf for s in summary["st_values"]]
-    n_axis = [int(n) for n in summary["n_values"]]
-    fig = Figure(figsize=(4.2 + 1.6 * len(st_axis), 1.6 + 0.9 * len(n_axis)), dpi=100,
+    summary = normalize_summary(summary)
+    st_axis = summary["st_values"]
+    n_axis = summary["n_values"]
+    w = 1.9 + 0.65 * len(st_axis)  # one map with its colour bar, inches
+    h = 1.2 + 0.5 * len(n_axis)
+    k = len(PHASE_QUANTITIES)
+    stacked = len(st_axis) > 4
+    fig = Figure(figsize=(w, k * h) if stacked else (k * w, h + 0.3), dpi=100,
                  layout="constrained")
     FigureCanvasAgg(fig)
-    axes = fig.subplots(1, 2)
-    for ax, q, title, cmap in ((axes[0], "alpha", r"$\alpha$ (slope of S(f))", "viridis"),
-                               (axes[1], "V_c_over_V_bar", r"$V_c / \bar V$", "magma")):
+    axes = fig.subplots(k, 1) if stacked else fig.subplots(1, k)
+    for ax, (q, (title, cmap, limits)) in zip(axes, PHASE_QUANTITIES.items()):
         m = np.full((len(n_axis), len(st_axis)), np.nan)
         e = np.full_like(m, np.nan)
         for c in summary["cells"]:
-            st = math.inf if isinstance(c["st"], str) else float(c["st"])
-            i, j = n_axis.index(int(c["n"])), st_axis.index(st)
-            mean, err = c[q]["mean"], c[q]["err"]
-            m[i, j] = np.nan if mean is None else mean
-            e[i, j] = np.nan if err is None else err
+            i, j = n_axis.index(c["n"]), st_axis.index(c["st"])
+            m[i, j], e[i, j] = c[q]["mean"], c[q]["err"]
         cm = colormaps[cmap].with_extremes(bad="#cccccc")
         finite = m[np.isfinite(m)]
+        lo, hi = limits or ((finite.min(), finite.max()) if finite.size else (0.0, 1.0))
         im = ax.imshow(np.ma.masked_invalid(m), origin="lower", cmap=cm, aspect="auto",
-                       vmin=finite.min() if finite.size else 0,
-                       vmax=finite.max() if finite.size else 1)
+                       vmin=lo, vmax=hi)
         for i in range(m.shape[0]):
             for j in range(m.shape[1]):
                 txt = "n/a" if not np.isfinite(m[i, j]) else (
@@ -325,8 +598,7 @@ def phase_diagram_figure(summary):
                     np.dot(im.cmap(im.norm(m[i, j]))[:3], [0.299, 0.587, 0.114])
                 ax.text(j, i, txt, ha="center", va="center", fontsize=8,
                         color="black" if lum > 0.5 else "white")
-        ax.set_xticks(range(len(st_axis)),
-                      ["inf" if math.isinf(s) else f"{s:g}" for s in st_axis])
+        ax.set_xticks(range(len(st_axis)), [_st_tag(s) for s in st_axis])
         ax.set_yticks(range(len(n_axis)), [str(n) for n in n_axis])
         ax.set_xlabel("St'")
         ax.set_ylabel("N (spheres in 6 x 2 x 80)")

@@ -62,11 +62,23 @@ class FileLock:
 
 
 def atomic_write(path, data, binary=False):
-    """Write ``data`` to ``path`` through a temporary file and a rename."""
-    tmp = path + ".tmp"
-    with open(tmp, "wb" if binary else "w") as fh:
-        fh.write(data)
-    os.replace(tmp, path)
+    """Write ``data`` to ``path`` through a temporary file and a rename.
+
+    A reader sees the old file or the whole new one, never a part; when the
+    write or the rename fails the temporary file is removed and the error
+    raised.
+    """
+    tmp = os.fspath(path) + ".tmp"
+    try:
+        with open(tmp, "wb" if binary else "w") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.remove(tmp)
+        except OSError:
+            pass
+        raise
 
 
 def run_tasks(tasks, *, scheduler=None, n_workers=None, retries=3, progress=True,

@@ -22,6 +22,13 @@ def test_measure_run_on_a_real_run_file(tmp_path):
     assert m["contact"] == "exact"
     with pytest.raises(ValueError, match="needs at least 2"):
         measure_run(path, t_start=59.0)
+    # a window that ends before the file: frames 30, 33, ..., 45 (every 3 a/U0)
+    w = measure_run(path, t_start=30.0, t_end=45.0)
+    assert w["n_frames"] == 6 and w["t_last"] == pytest.approx(45.0)
+    np.testing.assert_array_equal(w["largest_cluster_fraction_series"],
+                                  m["largest_cluster_fraction_series"][:6])
+    with pytest.raises(ValueError, match="to t = 31"):
+        measure_run(path, t_start=30.0, t_end=31.0)
 
 
 def test_measure_run_with_a_wall_leaves_the_wall_out_of_the_clusters(tmp_path):
