@@ -10,6 +10,8 @@ One module per job:
   hydrodynamics and its ``auto`` hook) and the URL arguments;
 - :mod:`app.widgets` -- the widgets, panels, message bar and page layout;
 - :mod:`app.replay` -- a run file's data for replay;
+- :mod:`app.phase` -- the phase-diagram panel (a sweep's St' x N; a click
+  runs a cell live);
 - :mod:`app.plots` -- the kymograph and spectrum figures, updated in place;
 - :mod:`app.session` -- the threads behind a tab and the simulation cap;
 - :mod:`app.worker` -- the simulation thread (steps, samples, publishes);

@@ -31,7 +31,10 @@ What a person can do:
   kymograph's time window; a speed limit in a/U0 per second;
 - save the current run to a run file (on the server, or downloaded), open a
   run file (a path on the server, or uploaded) and replay it with a time
-  slider; a bad file shows a message and the live run carries on.
+  slider; a bad file shows a message and the live run carries on;
+- click a cell of the phase diagram (a sweep's St' x N, :mod:`app.phase`):
+  the sliders take its St' and N (and the sweep's cell) and the run
+  restarts, as if they had been moved (:meth:`Dashboard.run_phase_cell`).
 
 URL query arguments set the first run and the view (see :mod:`app.choices`),
 e.g. ``/?preset=d&hydro=rpy``.
@@ -55,7 +58,9 @@ from sim import SimParams
 from .analysis import MAX_SAMPLES, live_analysis
 from .choices import (CONTACT_CHOICES, CUSTOM, HYDRO_CHOICES, ST_GRID, WINDOWS, default_window,
                       hydro_options, n_max, nearest_st, params_from_args, preset_box,
-                      preset_labels, preset_of, resolve_hydro, settings_label, view_from_args)
+                      preset_labels, preset_of, resolve_hydro, settings_label, st_label,
+                      view_from_args)
+from .phase import PhasePanel, slider_cell
 from .replay import load_replay
 from .session import DashboardSession
 from .widgets import (PARTICLE_MAX_WIDTH, PARTICLE_SIZE, TITLE, Controls, Panels,
@@ -104,6 +109,10 @@ class Dashboard:
     history : int, optional
         Samples of its run the tab keeps in memory (default
         :data:`DEFAULT_HISTORY`); older ones are dropped, and a save says so.
+    phase_diagram : str, optional
+        Sweep summary JSON for the phase-diagram panel (None: the panel
+        says there is none; the server passes the repository's
+        ``assets/phase_diagram.json`` by default).
 
     Attributes
     ----------
@@ -112,10 +121,12 @@ class Dashboard:
     template : panel.template.FastListTemplate
     replay : app.replay.ReplayData or None
         The run file being replayed.
+    phase : app.phase.PhasePanel
+        The phase-diagram panel.
     """
 
     def __init__(self, slots=None, args=None, base_params=None, period_ms=200, max_fps=6.0,
-                 run_dir=None, history=None):
+                 run_dir=None, history=None, phase_diagram=None):
         self.slots = slots
         self.history = DEFAULT_HISTORY if history is None else int(history)
         self.run_dir = None if run_dir is None else os.path.realpath(os.fspath(run_dir))
@@ -159,6 +170,8 @@ class Dashboard:
         self.panels = Panels(float(params.box[2]))
         self.messages = self.panels.messages
         self.panels.show_readouts(self._readouts_html(None))
+        self.phase = PhasePanel(phase_diagram, self.run_phase_cell)
+        self.panels.phase = self.phase.pane
         self.template, self.replay_bar = build_template(self.controls, self.panels)
         for text in warnings:
             self.messages.show(text, "warning")
@@ -295,6 +308,45 @@ class Dashboard:
         finally:
             self._syncing = False
         self._restart(f"preset {event.new}")
+
+    def run_phase_cell(self, st, n):
+        """Run the phase diagram's cell live: set the sliders to St', N and restart.
+
+        As moving the sliders would (the sweep's cell, if another, as a
+        preset sets it; a replay is left for the live run). A cell the
+        sliders cannot show is refused with a note under the diagram
+        (:func:`app.phase.slider_cell`).
+
+        Parameters
+        ----------
+        st : float
+            St' (``inf`` is the slider's inf).
+        n : int
+            Number of spheres.
+
+        Returns
+        -------
+        bool
+            True if the run restarted with that cell.
+        """
+        c = self.controls
+        box = self.phase.box
+        choice, n, note = slider_cell(st, n, (int(c.n.start), n_max(box)))
+        if note is not None:
+            self.phase.show_note(note)
+            return False
+        self.phase.show_note("")
+        if self.replay is not None:
+            self.leave_replay()
+        self._syncing = True
+        try:
+            self._set_box(box, n)
+            c.st.value = choice
+        finally:
+            self._syncing = False
+        self._sync_preset()
+        self._restart(f"phase diagram cell St' = {st_label(choice)}, N = {n}")
+        return True
 
     def _sync_preset(self):
         c = self.controls

@@ -6,6 +6,9 @@ design's only external resource, a Google Fonts style sheet, is removed
 (:func:`local_fast_design`): the page uses the browser's sans-serif font.
 Nothing is fetched from outside the server.
 
+The phase-diagram panel shows ``phase_diagram`` (default: the
+repository's ``assets/phase_diagram.json``, :func:`app.phase.default_phase_diagram`).
+
 Routes: ``/`` the dashboard; ``/granviz/status`` a JSON summary (slots in
 use, each run's time and steps/s, the resident memory) for monitoring and tests.
 
@@ -155,7 +158,8 @@ def _status_handler_class():
 StatusHandler = None  # set on first use (tornado imported lazily)
 
 
-def make_app(slots, base_params=None, period_ms=200, max_fps=6.0, run_dir=None, history=None):
+def make_app(slots, base_params=None, period_ms=200, max_fps=6.0, run_dir=None, history=None,
+             phase_diagram=None):
     """The Panel app function: builds one Dashboard per session.
 
     Parameters
@@ -172,12 +176,14 @@ def make_app(slots, base_params=None, period_ms=200, max_fps=6.0, run_dir=None, 
         :class:`app.dashboard.Dashboard`).
     history : int, optional
         Samples each tab keeps in memory (see :class:`app.dashboard.Dashboard`).
+    phase_diagram : str, optional
+        Sweep summary of the phase-diagram panel (None: none).
     """
     def app():
         args = dict(pn.state.session_args or {})
         dash = Dashboard(slots=slots, args=args, base_params=base_params,
                          period_ms=period_ms, max_fps=max_fps, run_dir=run_dir,
-                         history=history)
+                         history=history, phase_diagram=phase_diagram)
         view = dash.servable()
         pn.state.on_session_destroyed(lambda _ctx: release_memory_soon())
         return view
@@ -187,7 +193,7 @@ def make_app(slots, base_params=None, period_ms=200, max_fps=6.0, run_dir=None, 
 
 def serve(port=5006, address="127.0.0.1", max_sims=None, *, show=False, threaded=False,
           websocket_origin=None, base_params=None, period_ms=200, max_fps=6.0,
-          run_dir=None, history=None, verbose=True):
+          run_dir=None, history=None, phase_diagram=None, verbose=True):
     """Serve the dashboard.
 
     Parameters
@@ -215,6 +221,10 @@ def serve(port=5006, address="127.0.0.1", max_sims=None, *, show=False, threaded
         (default: the current directory); paths leading out are refused.
     history : int, optional
         Samples each tab keeps in memory (default 2**17).
+    phase_diagram : str or os.PathLike, optional
+        Sweep summary JSON of the phase-diagram panel (default: the
+        repository's ``assets/phase_diagram.json`` if it has one); read by
+        each new tab, so a newer file shows in the next tab.
     verbose : bool
         Print the address.
 
@@ -238,10 +248,14 @@ def serve(port=5006, address="127.0.0.1", max_sims=None, *, show=False, threaded
     run_dir = os.path.realpath(os.getcwd() if run_dir is None else os.fspath(run_dir))
     if not os.path.isdir(run_dir):
         raise ValueError(f"run_dir {run_dir} is not a directory")
+    from .phase import default_phase_diagram
+
+    phase_diagram = (default_phase_diagram() if phase_diagram is None
+                     else os.path.abspath(os.fspath(phase_diagram)))
     pn.extension(design=local_fast_design())
     pn.config.design = local_fast_design()
     server = pn.serve(
-        make_app(slots, base_params, period_ms, max_fps, run_dir, history),
+        make_app(slots, base_params, period_ms, max_fps, run_dir, history, phase_diagram),
         port=port, address=address, show=show, threaded=threaded, start=True,
         title="granviz", verbose=verbose,
         websocket_origin=origins or None,

@@ -3,7 +3,8 @@
 :class:`Controls` holds the sidebar's inputs and the replay bar;
 :class:`Panels` the readouts line, the message bar and the three panels
 (kymograph, particles, spectrum); :func:`build_template` lays them out in a
-Fast list template. What happens when a widget changes is wired by
+Fast list template, with the phase-diagram panel (:mod:`app.phase`) after
+them. What happens when a widget changes is wired by
 :class:`app.dashboard.Dashboard`.
 
 The two panels that change on every refresh (readouts, particle image) are
@@ -192,6 +193,7 @@ class Panels:
                                       margin=(0, 5))
         self.messages = MessageBar()
         self.alert = self.messages.pane
+        self.phase = None  # the phase-diagram panel's layout, set by the dashboard
         self._readouts = None
 
     def show_readouts(self, html):
@@ -289,9 +291,10 @@ def build_template(controls, panels):
     main = pn.Column(
         panels.alert, replay_bar, panels.readouts,
         # the panels need ~950 px side by side: narrower, the spectrum
-        # wraps below the others instead of running off the page
-        pn.FlexBox(panels.kymo, panels.particles, panels.spectrum, flex_wrap="wrap",
-                   sizing_mode="stretch_width"),
+        # wraps below the others instead of running off the page (and the
+        # phase diagram, after them, wraps below unless the window is wide)
+        pn.FlexBox(*[x for x in (panels.kymo, panels.particles, panels.spectrum, panels.phase)
+                     if x is not None], flex_wrap="wrap", sizing_mode="stretch_width"),
         sizing_mode="stretch_width")
     template = pn.template.FastListTemplate(
         title=TITLE, sidebar=[sim_box, view_box, file_box], main=[main],

@@ -28,6 +28,10 @@ def add_arguments(p):
                    help="samples of its run a tab keeps in memory, one per 0.3 a/U0 "
                         "(default 131072 = 2**17: 39 000 a/U0, ~100 MB; older ones are "
                         "dropped, and a save then says so)")
+    p.add_argument("--phase-diagram", metavar="FILE", default=None,
+                   help="sweep summary (summary.json of granviz sweep) for the dashboard's "
+                        "phase-diagram panel (default: the repository's "
+                        "assets/phase_diagram.json, if any)")
     p.add_argument("--show", action="store_true", help="open a browser tab")
 
 
@@ -48,13 +52,20 @@ def main(args):
 
     if args.run_dir is not None and not os.path.isdir(args.run_dir):
         raise CommandError(f"--run-dir {args.run_dir} is not a directory")
+    if args.phase_diagram is not None:
+        from granviz.studies.sweep import load_summary
+        try:
+            load_summary(args.phase_diagram)
+        except ValueError as exc:
+            raise CommandError(f"--phase-diagram: {exc}") from None
     k = args.max_sims or default_max_sims()
     print(f"granviz dashboard: http://{args.address}:{args.port}/  "
           f"(at most {k} simulation{'s' if k > 1 else ''} at once; Ctrl-C stops)", flush=True)
     try:
         serve(port=args.port, address=args.address, max_sims=k, show=args.show,
               websocket_origin=args.allow_websocket_origin, run_dir=args.run_dir,
-              history=args.history, threaded=False, verbose=False)
+              history=args.history, phase_diagram=args.phase_diagram, threaded=False,
+              verbose=False)
     except OSError as exc:
         raise CommandError(f"cannot listen on {args.address}:{args.port}: {exc}") from None
     return 0

@@ -163,7 +163,7 @@ def _sweep_task(label, seed, params, t_end, path, n_last):
         particle frames from ``t_spectrum_start`` (stored as
         ``cluster_t_start``, a/U0) to ``t_end``, so the transient is left out
         by the same rule (at the default run length the record starts at
-        3004.8 a/U0, just after :data:`granviz.paper.table1.TRANSIENT_ALLOWANCE`).
+        3005.1 a/U0, just after :data:`granviz.paper.table1.TRANSIENT_ALLOWANCE`).
     """
     from granviz.paper.table2 import analyze_run
     from granviz.runs.campaign import ensure_run

@@ -66,6 +66,7 @@ def test_headless_png_of_a_run_file_and_bad_files(tmp_path, capsys):
     (["serve", "--port", "0"], "--port"),
     (["serve", "--max-sims", "0"], "--max-sims"),
     (["serve", "--history", "100"], "--history"),
+    (["serve", "--phase-diagram", "no-such-summary.json"], "--phase-diagram: cannot read"),
     (["screenshot", "--t-end", "-1", "--out", "x.png"], "--t-end"),
 ])
 def test_bad_command_lines_are_one_line_errors(argv, words, capsys):
