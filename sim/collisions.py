@@ -67,8 +67,10 @@ REST_TOL = 1e-10
 REST_SWEEPS = 200
 #: resting partners a sphere can have (6 touch an equal sphere in the plane)
 REST_MARKS = 8
-#: exchanges of the resting LCP's direct solve before it gives up (to Gauss-Seidel)
-REST_PIVOTS = 300
+#: exchanges of one pivoting solve of the resting LCP before projected Newton takes over
+REST_PIVOTS = 40
+#: projected Newton steps of the resting LCP before it gives up (to Gauss-Seidel)
+REST_NEWTON = 200
 #: proximal shift of the resting LCP's direct solve (redundant contacts and closed
 #: rings make A singular; each proximal step solves A + REST_REG I)
 REST_REG = 1e-6
@@ -848,6 +850,173 @@ def _envelope_solve(a, rhs, k, first):
 
 
 @njit(cache=True)
+def _delassus_rows(rows, pi, pj, pnx, pnz, start, of):
+    """The Delassus matrix A = J J^T of a cluster's rows in sparse rows.
+
+    Row p (``rows[p]``, with the sphere lists ``start``/``of`` of
+    :func:`_sphere_rows`) has its off-diagonal entries at
+    ``nb[nb_ptr[p]:nb_ptr[p + 1]]`` (columns) and ``nbv`` (values): the rows
+    that share a sphere with it, n_p.n_r with the sign of the shared sphere;
+    ``diag[p]`` is 2 (1 against a fixed wall sphere). A is zero elsewhere,
+    so every pass over it costs its non-zeros, not mc^2.
+
+    Returns
+    -------
+    nb_ptr : (mc + 1,) int64; nb : int64; nbv : float; diag : (mc,) float
+    """
+    mc = rows.shape[0]
+    nb_ptr = np.zeros(mc + 1, np.int64)
+    for p in range(mc):
+        c = rows[p]
+        cnt = 0
+        for sph in (pi[c], pj[c]):
+            if sph >= 0:
+                cnt += start[sph + 1] - start[sph] - 1
+        nb_ptr[p + 1] = nb_ptr[p] + cnt
+    nb = np.empty(nb_ptr[mc], np.int64)
+    nbv = np.empty(nb_ptr[mc])
+    diag = np.empty(mc)
+    for p in range(mc):
+        c = rows[p]
+        diag[p] = 2.0 if pj[c] >= 0 else 1.0
+        t_ = nb_ptr[p]
+        for sph in (pi[c], pj[c]):
+            if sph < 0:
+                continue
+            for t in range(start[sph], start[sph + 1]):
+                r = of[t]
+                if r == p:
+                    continue
+                d = rows[r]
+                s = 0.0
+                ndot = pnx[c] * pnx[d] + pnz[c] * pnz[d]
+                if pi[c] == pi[d]:
+                    s += ndot
+                if pj[c] >= 0 and pj[c] == pj[d]:
+                    s += ndot
+                if pj[d] >= 0 and pi[c] == pj[d]:
+                    s -= ndot
+                if pj[c] >= 0 and pj[c] == pi[d]:
+                    s -= ndot
+                # a row reached through both of its spheres (the same pair
+                # twice) carries half the entry each time
+                both = (pi[d] == pi[c] or pi[d] == pj[c]) and pj[d] >= 0 and \
+                    (pj[d] == pi[c] or pj[d] == pj[c])
+                nb[t_] = r
+                nbv[t_] = 0.5 * s if both else s
+                t_ += 1
+    return nb_ptr, nb, nbv, diag
+
+
+@njit(cache=True)
+def _free_factor(free, nb_ptr, nb, nbv, diag, eps, sub, idx, pos, env):
+    """Envelope Cholesky factor of M_FF, M = A + eps I, on the rows with ``free`` set.
+
+    A is given in sparse rows (off-diagonal entries ``nb``/``nbv`` from
+    ``nb_ptr``, diagonal ``diag``); the free rows, in order, go to
+    ``idx[:k]`` (``pos`` maps a row to its place, -1 if not free), the
+    factor to ``sub[:k, :k]`` within its envelope ``env`` (the envelope
+    Cholesky reads nothing else, so only that part is written). Returns k,
+    or -1 when M_FF is not positive definite.
+    """
+    mc = free.shape[0]
+    k = 0
+    for p in range(mc):
+        pos[p] = -1
+        if free[p]:
+            idx[k] = p
+            pos[p] = k
+            k += 1
+    for a_ in range(k):
+        p = idx[a_]
+        e = a_
+        for t in range(nb_ptr[p], nb_ptr[p + 1]):
+            q = pos[nb[t]]
+            if 0 <= q < e:
+                e = q
+        env[a_] = e
+        for b_ in range(e, a_):
+            sub[a_, b_] = 0.0
+        sub[a_, a_] = diag[p] + eps
+        for t in range(nb_ptr[p], nb_ptr[p + 1]):
+            q = pos[nb[t]]
+            if 0 <= q < a_:
+                sub[a_, q] += nbv[t]
+    if not _envelope_cholesky(sub, k, env):
+        return -1
+    return k
+
+
+@njit(cache=True)
+def _sparse_mv(x, nb_ptr, nb, nbv, diag, eps, out):
+    """out = (A + eps I) x with A in the sparse rows of :func:`_free_factor`."""
+    for p in range(x.shape[0]):
+        s = (diag[p] + eps) * x[p]
+        for t in range(nb_ptr[p], nb_ptr[p + 1]):
+            s += nbv[t] * x[nb[t]]
+        out[p] = s
+
+
+@njit(cache=True)
+def _lcp_newton(q, x, nb_ptr, nb, nbv, diag, eps, tol, sub, idx, pos, env, rhs, free):
+    """Projected Newton on min 1/2 x.M x + q.x, x >= 0 (M = A + eps I), in place.
+
+    Bertsekas (1982, SIAM J. Control Optim. 20, 221): the rows at their
+    bound whose gradient pushes outward are held at 0; a Newton step on the
+    others (:func:`_free_factor`), projected onto x >= 0 and shortened by
+    Armijo backtracking, so the objective falls at every step. Returns True
+    when the LCP's conditions hold within ``tol`` (w = M x + q >= -tol, and
+    |w| <= tol where x > 0). Where pivoting (:func:`_lcp_direct`) wanders
+    through hundreds of exchanges (measured in a plug of 238 contacts, warm
+    start 40-136 rows wrong), this ends in 43-82 steps.
+    """
+    mc = x.shape[0]
+    g = np.empty(mc)
+    mx = np.empty(mc)
+    xn = np.empty(mc)
+    for p in range(mc):
+        x[p] = max(0.0, x[p])
+    for _ in range(REST_NEWTON):
+        _sparse_mv(x, nb_ptr, nb, nbv, diag, eps, mx)
+        kkt = 0.0
+        f0 = 0.0
+        for p in range(mc):
+            g[p] = mx[p] + q[p]
+            kkt = max(kkt, abs(g[p]) if x[p] > 0.0 else -g[p])
+            f0 += x[p] * (0.5 * mx[p] + q[p])
+        if kkt <= tol:
+            return True
+        hold = min(1e-12, kkt)
+        for p in range(mc):
+            free[p] = not (x[p] <= hold and g[p] > 0.0)
+        k = _free_factor(free, nb_ptr, nb, nbv, diag, eps, sub, idx, pos, env)
+        if k < 0:
+            return False
+        for a_ in range(k):
+            rhs[a_] = -g[idx[a_]]
+        _envelope_solve(sub, rhs, k, env)
+        a = 1.0
+        for _ls in range(50):
+            for p in range(mc):
+                xn[p] = x[p]
+            for a_ in range(k):
+                p = idx[a_]
+                xn[p] = max(0.0, x[p] + a * rhs[a_])
+            _sparse_mv(xn, nb_ptr, nb, nbv, diag, eps, mx)
+            f1 = 0.0
+            dec = 0.0
+            for p in range(mc):
+                f1 += xn[p] * (0.5 * mx[p] + q[p])
+                dec += g[p] * (xn[p] - x[p])
+            if f1 <= f0 + 1e-4 * dec:
+                break
+            a *= 0.5
+        for p in range(mc):
+            x[p] = xn[p]
+    return False
+
+
+@njit(cache=True)
 def _lcp_direct(v, rows, pi, pj, pnx, pnz, pb, lam, tol, flags, bit):
     """Exact solve of one cluster's contact LCP (see :func:`_lcp_pgs`), in place.
 
@@ -889,49 +1058,7 @@ def _lcp_direct(v, rows, pi, pj, pnx, pnz, pb, lam, tol, flags, bit):
     for p in range(mc):
         c = rows[p]
         qv[p] = _normal_speed(v, pi[c], pj[c], pnx[c], pnz[c]) - pb[c]
-    # A in sparse rows: the off-diagonal entries of row p are those of the
-    # rows sharing a sphere with it (nb[nb_ptr[p]:nb_ptr[p + 1]], values nbv);
-    # A is zero elsewhere, so every pass below costs the non-zeros, not mc^2
-    nb_ptr = np.zeros(mc + 1, np.int64)
-    for p in range(mc):
-        c = rows[p]
-        cnt = 0
-        for sph in (pi[c], pj[c]):
-            if sph >= 0:
-                cnt += start[sph + 1] - start[sph] - 1
-        nb_ptr[p + 1] = nb_ptr[p] + cnt
-    nb = np.empty(nb_ptr[mc], np.int64)
-    nbv = np.empty(nb_ptr[mc])
-    diag = np.empty(mc)
-    for p in range(mc):
-        c = rows[p]
-        diag[p] = 2.0 if pj[c] >= 0 else 1.0
-        t_ = nb_ptr[p]
-        for sph in (pi[c], pj[c]):
-            if sph < 0:
-                continue
-            for t in range(start[sph], start[sph + 1]):
-                r = of[t]
-                if r == p:
-                    continue
-                d = rows[r]
-                s = 0.0
-                ndot = pnx[c] * pnx[d] + pnz[c] * pnz[d]
-                if pi[c] == pi[d]:
-                    s += ndot
-                if pj[c] >= 0 and pj[c] == pj[d]:
-                    s += ndot
-                if pj[d] >= 0 and pi[c] == pj[d]:
-                    s -= ndot
-                if pj[c] >= 0 and pj[c] == pi[d]:
-                    s -= ndot
-                # a row reached through both of its spheres (the same pair
-                # twice) carries half the entry each time
-                both = (pi[d] == pi[c] or pi[d] == pj[c]) and pj[d] >= 0 and \
-                    (pj[d] == pi[c] or pj[d] == pj[c])
-                nb[t_] = r
-                nbv[t_] = 0.5 * s if both else s
-                t_ += 1
+    nb_ptr, nb, nbv, diag = _delassus_rows(rows, pi, pj, pnx, pnz, start, of)
     active = np.empty(mc, np.bool_)
     warm = False
     for p in range(mc):
@@ -961,33 +1088,11 @@ def _lcp_direct(v, rows, pi, pj, pnx, pnz, pb, lam, tol, flags, bit):
         chances = 3
         solved = False
         for _ in range(REST_PIVOTS):
-            k = 0
-            for p in range(mc):
-                pos[p] = -1
-                if active[p]:
-                    idx[k] = p
-                    pos[p] = k
-                    k += 1
-            # the factor's lower envelope only: row a_ of A_FF from its first
-            # non-zero column (the envelope Cholesky reads nothing else)
-            for a_ in range(k):
-                p = idx[a_]
-                rhs[a_] = -qs[p]
-                e = a_
-                for t in range(nb_ptr[p], nb_ptr[p + 1]):
-                    q = pos[nb[t]]
-                    if 0 <= q < e:
-                        e = q
-                env[a_] = e
-                for b_ in range(e, a_):
-                    sub[a_, b_] = 0.0
-                sub[a_, a_] = diag[p] + eps
-                for t in range(nb_ptr[p], nb_ptr[p + 1]):
-                    q = pos[nb[t]]
-                    if 0 <= q < a_:
-                        sub[a_, q] += nbv[t]
-            if not _envelope_cholesky(sub, k, env):
+            k = _free_factor(active, nb_ptr, nb, nbv, diag, eps, sub, idx, pos, env)
+            if k < 0:
                 break
+            for a_ in range(k):
+                rhs[a_] = -qs[idx[a_]]
             _envelope_solve(sub, rhs, k, env)
             x[:] = 0.0
             for a_ in range(k):
@@ -1022,7 +1127,18 @@ def _lcp_direct(v, rows, pi, pj, pnx, pnz, pb, lam, tol, flags, bit):
                 if wrong and (flip_all or p == last):
                     active[p] = not active[p]
         if not solved:
-            break
+            # pivoting wanders where many rows change at once: projected
+            # Newton from the last proximal solution (monotone in the objective)
+            for p in range(mc):
+                x[p] = xprev[p]
+            solved = _lcp_newton(qs, x, nb_ptr, nb, nbv, diag, eps, 1e-3 * tol, sub, idx,
+                                 pos, env, rhs, active)
+            if not solved:
+                break
+            _sparse_mv(x, nb_ptr, nb, nbv, diag, eps, w)
+            for p in range(mc):
+                w[p] += qs[p]
+                active[p] = x[p] > 0.0
         solved_once = True
         # the original rows: b_c - u_c = -(A x + q)_c = -(w - eps (x - x_prev))_c
         worst = 0.0
@@ -1032,7 +1148,7 @@ def _lcp_direct(v, rows, pi, pj, pnx, pnz, pb, lam, tol, flags, bit):
         if worst <= 1e-3 * tol:
             ok = True
             break
-        if worst > 0.1 * last_worst:
+        if worst > tol and worst > 0.1 * last_worst:
             # slow steps: a direction of A near zero (a nearly closed ring) is
             # reached at rate eps / (mu + eps); a smaller shift takes it
             eps = max(REST_REG_MIN, 0.01 * eps)

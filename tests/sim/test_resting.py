@@ -254,6 +254,52 @@ def test_projection_of_random_clusters_meets_its_optimality_conditions():
         assert np.sum((v - v0) ** 2) <= np.sum((rigid - v0) ** 2) + 1e-12
 
 
+
+def test_projected_newton_matches_pivoting_on_a_singular_cluster():
+    # the packing above has 33 contacts on 18 spheres (A = J J^T singular);
+    # both solvers of the shifted LCP (A + 1e-6 I, positive definite, so one
+    # solution) must find the same impulses, and projected Newton from zero
+    # must meet the LCP's conditions
+    from sim.collisions import (_bfs_rows, _delassus_rows, _lcp_newton, _normal_speed,
+                                _rest_rows, _sparse_mv, _sphere_rows)
+    rng = np.random.default_rng(7)
+    rows_ = 6
+    xz = np.array([[2.0 * k + (r % 2), 10.0 + math.sqrt(3.0) * r]
+                   for r in range(rows_) for k in range(3)])
+    n = len(xz)
+    rest = np.array([(i, j) for i in range(n) for j in range(i + 1, n)
+                     if abs(np.hypot(*((xz[i] - xz[j]) - [6.0 * round((xz[i, 0] - xz[j, 0]) / 6.0), 0]))
+                            - 2.0) < 1e-9])
+    pi, pj, pnx, pnz, pb = _rest_rows(xz, NO_WALL, rest, len(rest), 6.0, 80.0, 0.1)
+    rows = _bfs_rows(np.arange(len(rest)), pi, pj, n)
+    start, of = _sphere_rows(rows, pi, pj, n)
+    nb_ptr, nb, nbv, diag = _delassus_rows(rows, pi, pj, pnx, pnz, start, of)
+    m, eps = len(rows), 1e-6
+    dense = np.diag(diag + eps)
+    for p in range(m):
+        for t in range(nb_ptr[p], nb_ptr[p + 1]):
+            dense[p, nb[t]] += nbv[t]
+    assert np.allclose(dense, dense.T) and np.linalg.eigvalsh(dense - eps * np.eye(m)).min() < 1e-9
+    for _ in range(5):
+        v = rng.normal(size=(n, 2))
+        q = np.array([_normal_speed(v, pi[c], pj[c], pnx[c], pnz[c]) - pb[c] for c in rows])
+        x = np.zeros(m)
+        work = (np.empty((m, m)), np.empty(m, np.int64), np.empty(m, np.int64),
+                np.empty(m, np.int64), np.empty(m), np.empty(m, np.bool_))
+        assert _lcp_newton(q, x, nb_ptr, nb, nbv, diag, eps, 1e-13, *work)
+        w = np.empty(m)
+        _sparse_mv(x, nb_ptr, nb, nbv, diag, eps, w)
+        w += q
+        assert x.min() >= 0.0 and w.min() >= -1e-13
+        assert np.abs(x * w).max() <= 1e-13 * max(1.0, x.max())
+        # the same solution by pivoting on its support (the LCP of a positive
+        # definite matrix has exactly one)
+        F = x > 0
+        xf = np.zeros(m)
+        xf[F] = np.linalg.solve(dense[np.ix_(F, F)], -q[F])
+        assert np.abs(xf - x).max() < 1e-9
+
+
 def _pressed_packing():
     # 18 spheres in rows of 3 closed through periodic x, 0.02 apart, each row
     # settling 0.01 U0 faster than the one below
