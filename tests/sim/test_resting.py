@@ -226,17 +226,25 @@ def test_closed_ring_is_solved_exactly_where_gauss_seidel_stalls():
     assert abs(v[:, 1].mean() - v0[:, 1].mean()) < 1e-12  # normal impulses keep momentum
 
 
-def test_projection_of_random_clusters_meets_its_optimality_conditions():
-    from sim.collisions import _components, _project_rest, _rest_rows
-    rng = np.random.default_rng(5)
-    # a triangular packing, 3 abreast in the 6-wide cell (every row a closed ring)
-    rows = 6
+def _closed_packing(rows):
+    """A triangular packing, 3 abreast in the 6-wide cell (every row a ring closed
+    through periodic x), and its touching pairs."""
     xz = np.array([[2.0 * k + (r % 2), 10.0 + math.sqrt(3.0) * r]
                    for r in range(rows) for k in range(3)])
     n = len(xz)
     rest = np.array([(i, j) for i in range(n) for j in range(i + 1, n)
                      if abs(np.hypot(*((xz[i] - xz[j]) - [6.0 * round((xz[i, 0] - xz[j, 0]) / 6.0), 0]))
                             - 2.0) < 1e-9])
+    return xz, rest
+
+
+def test_projection_of_random_clusters_meets_its_optimality_conditions():
+    from sim.collisions import _components, _project_rest, _rest_rows
+    rng = np.random.default_rng(5)
+    # a triangular packing, 3 abreast in the 6-wide cell (every row a closed ring)
+    rows = 6
+    xz, rest = _closed_packing(rows)
+    n = len(xz)
     assert len(rest) == 3 * rows + 6 * (rows - 1)  # 3 per ring, 6 between rows
     pi, pj, pnx, pnz, pb = _rest_rows(xz, NO_WALL, rest, len(rest), 6.0, 80.0, 0.1)
     first, order = _components(n, pi, pj, len(rest))
@@ -263,13 +271,8 @@ def test_projected_newton_matches_pivoting_on_a_singular_cluster():
     from sim.collisions import (_bfs_rows, _delassus_rows, _lcp_newton, _normal_speed,
                                 _rest_rows, _sparse_mv, _sphere_rows)
     rng = np.random.default_rng(7)
-    rows_ = 6
-    xz = np.array([[2.0 * k + (r % 2), 10.0 + math.sqrt(3.0) * r]
-                   for r in range(rows_) for k in range(3)])
+    xz, rest = _closed_packing(6)
     n = len(xz)
-    rest = np.array([(i, j) for i in range(n) for j in range(i + 1, n)
-                     if abs(np.hypot(*((xz[i] - xz[j]) - [6.0 * round((xz[i, 0] - xz[j, 0]) / 6.0), 0]))
-                            - 2.0) < 1e-9])
     pi, pj, pnx, pnz, pb = _rest_rows(xz, NO_WALL, rest, len(rest), 6.0, 80.0, 0.1)
     rows = _bfs_rows(np.arange(len(rest)), pi, pj, n)
     start, of = _sphere_rows(rows, pi, pj, n)
