@@ -61,7 +61,10 @@ def _settings_of(results):
             out = {k: d[k] for k in ("st", "n", "box", "hydro", "dt", "restitution",
                                      "rest_speed") if k in d}
             break
-    out["files"] = [r.get("path") for r in results if isinstance(r, dict) and r.get("path")]
+    # file names only: a record goes into the repository's assets, and the
+    # directory it was run in is the user's, not the result's
+    out["files"] = [os.path.basename(os.fspath(r["path"])) for r in results
+                    if isinstance(r, dict) and r.get("path")]
     return out
 
 

@@ -40,3 +40,6 @@ def test_compare_on_a_short_run(tmp_path):
     for key in ("V_c_elastic", "V_c_wet", "alpha_elastic", "alpha_wet"):
         assert math.isfinite(r["ours"][key]), key
     assert len(list(tmp_path.glob("*.h5"))) == 4
+    # the record names its files, not the directory they were run in
+    files = r["settings"]["elastic"]["files"] + r["settings"]["wet"]["files"]
+    assert sorted(files) == sorted(f.name for f in tmp_path.glob("*.h5"))
