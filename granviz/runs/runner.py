@@ -293,7 +293,8 @@ def run_to_file(params, t_end, out, *, grid=None, position_every=None, sample_dt
                 try:
                     res = sim.step_sampled(k, m)
                 except HydroError as exc:  # the samples before it still go in
-                    sample_batch(exc.samples, writer, i)
+                    if exc.samples is not None and len(exc.samples):
+                        sample_batch(exc.samples, writer, i)
                     raise
                 sample_batch(res, writer, i)
                 i += k

@@ -261,3 +261,25 @@ def test_batched_loop_writes_the_per_sample_file(tmp_path):
     assert a.keys() == b.keys() and len(a) > 20
     for k in a:
         assert np.array_equal(np.asarray(a[k]), np.asarray(b[k])), k
+
+
+def test_a_failed_solve_with_no_sample_in_its_chunk_raises_the_hydro_error(tmp_path):
+    """A terminal-velocity solve that fails in the first step of a chunk leaves
+    no sample in it: the HydroError must reach the caller (it was hidden by a
+    ValueError about an empty sample batch), and the samples written before
+    it stay readable."""
+    from sim.linalg import HydroError
+
+    params = SimParams.preset("b", seed=4, n=16).replace(hydro_every=1)
+
+    def break_at_sample_5(sim, i):
+        if i == 5:  # a negative self mobility makes the next factorisation fail
+            args = list(sim._kernel_args)
+            args[7] = -1.0
+            sim._kernel_args = tuple(args)
+
+    path = tmp_path / "broken.h5.part"
+    with pytest.raises(HydroError, match="not positive definite"):
+        run_to_file(params, 30.0, path, progress=False, callback=break_at_sample_5)
+    with open_run(path) as rf:
+        assert rf.n_samples == 6 and not rf.complete  # samples 0-5, before the failure
