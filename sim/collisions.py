@@ -24,8 +24,9 @@ vector between the centres, u_n the approach speed):
   within one step, joins the resting pairs instead. Their normal relative
   velocities are held on v and on v_t (:func:`_hold_resting`) by the exact
   projection of each resting cluster (the contact LCP, by projected
-  Gauss-Seidel and, where that does not converge, by block principal
-  pivoting), so the exact relaxation keeps them; the event search skips
+  Gauss-Seidel and, where that does not converge, by proximal steps on
+  A + 1e-6 I, each solved by block principal pivoting or, where that
+  wanders, projected Newton), so the exact relaxation keeps them; the event search skips
   them, a pair whose unconstrained motion separates it is let go by the
   projection (zero impulse) and leaves the list once its gap exceeds REST_GAP.
 - St' = 0 (no inertia, v = v_t): a contact constraint removes the
