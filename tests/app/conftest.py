@@ -2,7 +2,23 @@
 
 import pytest
 
-from granviz.cli.browser import launch_browser
+from granviz.cli.browser import chromium_available, launch_browser
+
+
+def pytest_collection_modifyitems(config, items):
+    """Every test of a ``test_browser*.py`` module drives Chromium: mark it
+    ``browser``, and skip it only where Debian's Chromium is missing (.ci/run
+    installs it, so CI never skips)."""
+    missing = None
+    for item in items:
+        if item.path.name.startswith("test_browser"):
+            item.add_marker(pytest.mark.browser)
+            if missing is None:
+                missing = not chromium_available()
+            if missing:
+                item.add_marker(pytest.mark.skip(
+                    reason="Debian's Chromium (/usr/bin/chromium) is not installed; "
+                           ".ci/run installs it"))
 
 
 @pytest.fixture(scope="module")

@@ -11,15 +11,8 @@ import time
 import numpy as np
 import pytest
 
-from granviz.cli.browser import (DEEP_JS, IMG_READY_JS, IMG_SRC_JS, chromium_available, deep_text_js,
+from granviz.cli.browser import (DEEP_JS, IMG_READY_JS, IMG_SRC_JS, deep_text_js,
                          free_port, start_server, status, stop_server)
-
-pytestmark = [
-    pytest.mark.browser,
-    pytest.mark.skipif(not chromium_available(),
-                       reason="Debian's Chromium (/usr/bin/chromium) is not installed; "
-                              ".ci/run installs it"),
-]
 
 
 @pytest.fixture(scope="module")

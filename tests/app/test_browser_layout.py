@@ -17,15 +17,8 @@ import itertools
 
 import pytest
 
-from granviz.cli.browser import (CANVAS_TEXT_JS, DEEP_JS, LAYOUT_BOXES_JS, chromium_available,
+from granviz.cli.browser import (CANVAS_TEXT_JS, DEEP_JS, LAYOUT_BOXES_JS,
                          deep_text_js, free_port, start_server, stop_server)
-
-pytestmark = [
-    pytest.mark.browser,
-    pytest.mark.skipif(not chromium_available(),
-                       reason="Debian's Chromium (/usr/bin/chromium) is not installed; "
-                              ".ci/run installs it"),
-]
 
 VIEWPORTS = [(1024, 768), (1280, 800), (1920, 1080)]
 

@@ -13,16 +13,9 @@ import math
 
 import pytest
 
-from granviz.cli.browser import (CANVAS_TEXT_JS, DEEP_JS, chromium_available, deep_text_js,
+from granviz.cli.browser import (CANVAS_TEXT_JS, DEEP_JS, deep_text_js,
                                  free_port, start_server, status, stop_server)
 from granviz.studies.sweep import summarize_sweep, write_phase_diagram_assets
-
-pytestmark = [
-    pytest.mark.browser,
-    pytest.mark.skipif(not chromium_available(),
-                       reason="Debian's Chromium (/usr/bin/chromium) is not installed; "
-                              ".ci/run installs it"),
-]
 
 ST_VALUES = (0.0, 3.0, 10.0, math.inf)
 N_VALUES = (12, 20)

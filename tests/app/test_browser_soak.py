@@ -12,15 +12,8 @@ import time
 
 import pytest
 
-from granviz.cli.browser import (DEEP_JS, chromium_available, deep_text_js, free_port, launch_browser,
+from granviz.cli.browser import (DEEP_JS, deep_text_js, free_port, launch_browser,
                          start_server, status, stop_server)
-
-pytestmark = [
-    pytest.mark.browser,
-    pytest.mark.skipif(not chromium_available(),
-                       reason="Debian's Chromium (/usr/bin/chromium) is not installed; "
-                              ".ci/run installs it"),
-]
 
 CYCLES = 100
 BASELINE_AFTER = 10
