@@ -57,7 +57,9 @@ M^-1, in the far-field forces G (v = M G):
 solved by right-preconditioned restarted GMRES (Saad & Schultz 1986) on the
 exact T, applied without a matrix in O(N) (:func:`_apply_op`: the local
 pairs, the lubrication pairs, and the mean mode by the running sums of its
-1D problem, :func:`_mean_field`), until ||F - T G|| / ||F|| <= ``rtol``.
+1D problem, :func:`_mean_field`), until ||F - T G|| / ||F|| <= ``rtol``
+(1e-10), or, where round-off makes that unreachable, until the backward
+error is at most ``btol`` (below, "The round-off floor").
 The preconditioner (as the near-field preconditioner of accelerated
 Stokesian dynamics, Sierou & Brady 2001, but with the mean mode in it) is
 T with the far field cut to pairs closer than ``z_precond`` in z, solved
@@ -90,8 +92,30 @@ Should the skyline LU break down (a zero pivot; one sphere) or GMRES not
 converge within ``maxiter - FALLBACK_RESERVE`` applications, the previous
 path serves: SuperLU (X. S. Li, ACM TOMS 31, 302, 2005) of the whole
 augmented system with minimum-degree ordering, refined by GMRES on it. A
-solve that gets to ``rtol`` neither way raises :class:`sim.linalg.HydroError`:
-every answer returned has its true residual checked. The rpy level without
+solve that meets neither stopping test either way raises
+:class:`sim.linalg.HydroError`: every answer returned has its true residual
+checked.
+
+The round-off floor. In a resting plug the lubrication entries reach
+1/gap_min ~ 1e6 and the rows of L M G cancel from ~1e6 down to O(1), so the
+residual of T G = F cannot be computed better than ~eps ||L|| ||v||: on a
+plug of 817 resting pairs (N = 480, Lz = 1280, St' = 10) it stagnated at
+1.0-1.2e-10 from 25 to 395 applications, with the velocities unchanged to
+2.4e-12 between the two. The second test is therefore the normwise backward
+error (Rigal & Gaches 1967; the stopping criterion of Arioli, Duff & Ruiz,
+SIAM J. Matrix Anal. Appl. 13, 138, 1992)
+
+    eta = ||F - T G|| / (|| |T| |G| || + ||F||),
+
+with |T| |G| the near-field terms of the balance in absolute value
+(:func:`_abs_balance`; leaving out the far field's makes eta an
+overestimate): G then solves exactly a system whose entries differ from
+T's by about eta relatively, as a backward-stable direct solve's would. The
+plug's floor is eta = 0.8-1.0e-15; ``btol`` = 1e-14 (:data:`BACKWARD_TOL`).
+A dilute system has || |T| |G| || ~ ||F||, so there eta <= 1e-14 is
+stricter than ``rtol`` and never decides. ``last["stop"]`` says which test
+ended a solve, :attr:`PipeSolver.n_floor` counts the solves the second one
+accepted. The rpy level without
 fixed spheres needs no solve: v = M F is one pass over the pairs (F = -e_z
 has no x component, so the mean mode drops out).
 
@@ -533,6 +557,10 @@ PATCH_REACH = 12.0
 #: preconditioner applications kept back from the skyline GMRES for the
 #: sparse-LU fallback (which needs 1-3)
 FALLBACK_RESERVE = 5
+#: the solve also stops when its normwise backward error
+#: ||F - T G|| / (|| |T| |G| || + ||F||) is below this (module doc, "The
+#: round-off floor"): 10 times the floor measured in plugs
+BACKWARD_TOL = 1e-14
 
 
 class PipeSolver:
@@ -554,6 +582,9 @@ class PipeSolver:
     rtol : float
         Stop when the relative residual ||F - T G|| / ||F|| of the force
         balance (:func:`_apply_op`) is at most this.
+    btol : float
+        Or when its backward error ||F - T G|| / (|| |T| |G| || + ||F||) is
+        at most this (the round-off floor of stiff plugs; module doc).
     maxiter : int
         Preconditioner applications allowed before :class:`HydroError`
         (FALLBACK_RESERVE of them are kept for the sparse-LU fallback).
@@ -572,16 +603,21 @@ class PipeSolver:
         "factor" (its LU), "iterate" (GMRES) and "fallback" (sparse LU).
     last : dict
         Of the last solve: "iterations" (preconditioner applications),
-        "residual" (relative), "n_pairs" (far-field pairs within z_cut),
+        "residual" (relative), "backward_error", "stop" ("residual" or
+        "backward error": the test that ended it), "n_pairs" (far-field
+        pairs within z_cut),
         "n_lub_pairs" (pair images in the lubrication), "lu" (what served:
         "skyline", or "fast" / "pivoted" for the sparse-LU fallback),
         "n_factor" (entries of the skyline factors), "n_wrap_pairs" (pairs
         across the cut), "n_patch" (spheres in the Schwarz patch).
+    n_floor : int
+        Solves accepted by the backward-error test with the relative
+        residual above ``rtol``.
     """
 
     def __init__(self, box, hydro, n_mobile, *, tol=1e-10, spacing=PIPE_SPACING, r_lub=4.0,
-                 gap_min=1e-6, rtol=1e-10, maxiter=200, z_precond=Z_PRECOND,
-                 patch_reach=PATCH_REACH):
+                 gap_min=1e-6, rtol=1e-10, btol=BACKWARD_TOL, maxiter=200,
+                 z_precond=Z_PRECOND, patch_reach=PATCH_REACH):
         self.box = tuple(float(b) for b in box)
         if hydro not in ("rpy", "sd"):
             raise ValueError(f"the pipe path serves hydro 'rpy' and 'sd', got {hydro!r}")
@@ -594,13 +630,16 @@ class PipeSolver:
         self.gap_min = float(gap_min)
         check_pipe_geometry(self.box, max(self.table.z_cut, self.r_lub if hydro == "sd" else 0.0))
         self.rtol = float(rtol)
+        self.btol = float(btol)
         self.maxiter = int(maxiter)
+        self.n_floor = 0
         self.z_precond = None if z_precond is None else float(z_precond)
         self.lub_self = np.array(self_image_block(lx, ly, lz, self.r_lub)[:3]) if hydro == "sd" \
             else np.zeros(3)
         self.timings = {"mobility": 0.0, "lubrication": 0.0, "solve": 0.0}
         self.solve_parts = {"assemble": 0.0, "factor": 0.0, "iterate": 0.0, "fallback": 0.0}
-        self.last = {"iterations": 0, "residual": 0.0, "n_pairs": 0, "n_lub_pairs": 0}
+        self.last = {"iterations": 0, "residual": 0.0, "backward_error": 0.0,
+                     "stop": "residual", "n_pairs": 0, "n_lub_pairs": 0}
         self.lu_options = dict(LU_OPTIONS)
         self.restart = 30
         self.patch_reach = float(patch_reach)
@@ -676,8 +715,8 @@ class PipeSolver:
         ------
         sim.linalg.HydroError
             Neither the skyline-preconditioned GMRES nor the sparse-LU
-            fallback reaches ``rtol`` within ``maxiter`` preconditioner
-            applications (or the system is singular).
+            fallback meets ``rtol`` or ``btol`` within ``maxiter``
+            preconditioner applications (or the system is singular).
         """
         xz_all = np.asarray(xz_all, dtype=float)
         n = len(xz_all)
@@ -688,7 +727,8 @@ class PipeSolver:
         order, x, z, pi, pj, mob = self.pairs(xz_all, want_xx=not (self.hydro == "rpy" and n == nm))
         t1 = time.perf_counter()
         tm["mobility"] += t1 - t0
-        self.last = {"iterations": 0, "residual": 0.0, "n_pairs": len(pi), "n_lub_pairs": 0,
+        self.last = {"iterations": 0, "residual": 0.0, "backward_error": 0.0,
+                     "stop": "residual", "n_pairs": len(pi), "n_lub_pairs": 0,
                      "lu": None, "n_factor": 0, "n_wrap_pairs": 0, "n_patch": 0}
         if self.hydro == "rpy" and n == nm:
             out = np.empty((n, 2))
@@ -707,28 +747,32 @@ class PipeSolver:
         fixed = order >= nm
         b = np.zeros(2 * n)
         b[2 * np.flatnonzero(~fixed) + 1] = -1.0
-        g2, res, its = self._solve_skyline(z, fixed, pi, pj, mob, lub, sd, b)
+        g2, res, eta, its = self._solve_skyline(z, fixed, pi, pj, mob, lub, sd, b)
         self.last["lu"] = "skyline"
-        if not (res <= self.rtol) and its < self.maxiter:
+        err = None
+        if not self._converged(res, eta) and its < self.maxiter:
             t3 = time.perf_counter()
-            g2b, resb, itsb, kind, err = self._solve_sparse_lu(z, fixed, pi, pj, mob, lub, sd,
-                                                               self.maxiter - its)
+            g2b, resb, etab, itsb, kind, err = self._solve_sparse_lu(z, fixed, pi, pj, mob, lub,
+                                                                     sd, self.maxiter - its)
             its += itsb
-            if resb < res:
-                g2, res = g2b, resb
+            if self._converged(resb, etab) or (resb < res and not self._converged(res, eta)):
+                g2, res, eta = g2b, resb, etab
                 self.last["lu"] = kind
             self.solve_parts["fallback"] += time.perf_counter() - t3
-        else:
-            err = None
         self.last["iterations"] = its
         self.last["residual"] = res
+        self.last["backward_error"] = eta
+        self.last["stop"] = "residual" if res <= self.rtol else "backward error"
         tm["solve"] += time.perf_counter() - t2
-        if not (res <= self.rtol):
+        if not self._converged(res, eta):
             if err is not None and not math.isfinite(res):
                 raise HydroError(f"the pipe-path system is singular ({err}); the configuration "
                                  "may overlap or be singular")
             raise HydroError(f"the pipe-path solve did not converge: relative residual {res:.2e} "
-                             f"after {its} iterations (tolerance {self.rtol:g})")
+                             f"(tolerance {self.rtol:g}), backward error {eta:.2e} (tolerance "
+                             f"{self.btol:g}) after {its} iterations")
+        if res > self.rtol:
+            self.n_floor += 1
         tab = self.table
         vs = _far_velocities(g2, z, lz, 6.0 * math.pi / (lx * ly), tab.self_xx, tab.self_zz, pi,
                              pj, mob, np.empty(n), np.empty((n, 2)))
@@ -736,8 +780,14 @@ class PipeSolver:
         v[order] = vs
         return np.ascontiguousarray(v[:nm])
 
+    def _converged(self, res, eta):
+        """Either stopping test met: relative residual <= rtol, or backward error <= btol."""
+        return res <= self.rtol or eta <= self.btol
+
     def _solve_skyline(self, z, fixed, pi, pj, mob, lub, sd, b):
-        """GMRES on T G = F with the skyline preconditioner: (G (2n,), residual, applications).
+        """GMRES on T G = F with the skyline preconditioner.
+
+        Returns (G (2n,), relative residual, backward error, applications).
 
         The preconditioner is the augmented system (:func:`_sky_assemble`) of
         the far-field pairs closer than ``z_precond`` in z and of every
@@ -749,7 +799,7 @@ class PipeSolver:
         tab = self.table
         sp_ = self.solve_parts
         if len(z) < 2:
-            return np.zeros_like(b), math.inf, 0  # one sphere: the skyline order needs two
+            return np.zeros_like(b), math.inf, math.inf, 0  # the skyline order needs two
         t0 = time.perf_counter()
         cm = 6.0 * math.pi / (lx * ly)
         zp = tab.z_cut if self.z_precond is None else self.z_precond
@@ -764,7 +814,7 @@ class PipeSolver:
         self.last["n_factor"] = int(val.size)
         self.last["n_wrap_pairs"] = int(np.count_nonzero(pj < pi))
         if bad >= 0:
-            return np.zeros_like(b), math.inf, 0
+            return np.zeros_like(b), math.inf, math.inf, 0
         wrap = pj < pi
         if self.patch_reach > 0.0 and (np.any(z[pj[wrap]] + lz - z[pi[wrap]] < zp)
                                        or np.any(pj[lq] < pi[lq])):
@@ -781,18 +831,20 @@ class PipeSolver:
                            self.lub_self, fixed, sd, *patch, np.empty(n), np.empty(n),
                            np.empty((n, 2)), np.empty(len(patch[0])))
         if not np.all(np.isfinite(x0)):
-            return np.zeros_like(b), math.inf, 1
+            return np.zeros_like(b), math.inf, math.inf, 1
         budget = max(1, self.maxiter - FALLBACK_RESERVE)
-        xs, res, k = _gmres_sky(b, x0, self.rtol, budget - 1, self.restart, z, lz, cm,
+        xs, res, eta, k = _gmres_sky(b, x0, self.rtol, self.btol, budget - 1, self.restart, z,
+                                     lz, cm,
                                 tab.self_xx, tab.self_zz, pi, pj, mob, lq, lub, self.lub_self,
                                 fixed, sd, f, lptr, g, uptr, val, *patch)
         sp_["iterate"] += time.perf_counter() - t2
-        return xs, res, k + 1
+        return xs, res, eta, k + 1
 
     def _solve_sparse_lu(self, z, fixed, pi, pj, mob, lub, sd, maxiter):
         """The fallback: SuperLU of the whole augmented system, refined by GMRES on it.
 
-        Returns (G (2n,), residual of T G = F, applications, kind, error).
+        Returns (G (2n,), relative residual and backward error of T G = F,
+        applications, kind, error).
         """
         import scipy.sparse as sp
         from scipy.sparse.linalg import splu
@@ -834,17 +886,21 @@ class PipeSolver:
             if res <= self.rtol:
                 break
         if best is None:
-            return np.zeros(2 * n), math.inf, its, kind, err
+            return np.zeros(2 * n), math.inf, math.inf, its, kind, err
         g2 = np.ascontiguousarray(np.column_stack([best[0:4 * n:4], best[1:4 * n:4]]).ravel())
         # the residual of the force balance itself, as the skyline path reports it
         lq = _precondition_pairs(z, pi, pj, lub, 0.0, sd)[2]
+        vf = np.empty((n, 2))
         t = _apply_op(g2, z, lz, cm, tab.self_xx, tab.self_zz, pi, pj, mob, lq, lub,
-                      self.lub_self, fixed, sd, np.empty(n), np.empty((n, 2)), np.empty(2 * n))
+                      self.lub_self, fixed, sd, np.empty(n), vf, np.empty(2 * n))
+        sc = _abs_balance(g2, vf, pi, pj, lq, lub, self.lub_self, fixed, sd, np.empty(2 * n))
         bf = np.zeros(2 * n)
         bf[2 * np.flatnonzero(~fixed) + 1] = -1.0
         nb = float(np.linalg.norm(bf))
-        rf = float(np.linalg.norm(bf - t)) / nb if nb > 0.0 else 0.0
-        return g2, max(res, rf), its, kind, err
+        nr = float(np.linalg.norm(bf - t))
+        rf = nr / nb if nb > 0.0 else 0.0
+        eta = nr / (float(np.linalg.norm(sc)) + nb) if nb > 0.0 else 0.0
+        return g2, max(res, rf), eta, its, kind, err
 
 
 # --------------------------------------------------------------------------
@@ -1190,6 +1246,45 @@ def _apply_op(g2, z, lz, cm, sxx, szz, pi, pj, mob, lq, lub, lub_self, fixed, sd
     return out
 
 
+@njit(cache=True, nogil=True)
+def _abs_balance(g2, v, pi, pj, lq, lub, lub_self, fixed, sd, out):
+    """The row scales |T| |G| (2n,) of the force balance, near-field part.
+
+    The terms of :func:`_apply_op` summed in absolute value: |G_k| plus
+    sum_j |L_kj| |v_j| on a mobile sphere (v = M G given), |v_k| on a fixed
+    one. The far field's own terms (inside v) are left out, so the
+    backward error ||F - T G|| / (|| |T| |G| || + ||F||) formed with it is
+    an overestimate (Rigal & Gaches 1967; Arioli, Duff & Ruiz 1992).
+    """
+    n = v.shape[0]
+    for k in range(n):
+        if fixed[k]:
+            out[2 * k] = abs(v[k, 0])
+            out[2 * k + 1] = abs(v[k, 1])
+        else:
+            out[2 * k] = abs(g2[2 * k])
+            out[2 * k + 1] = abs(g2[2 * k + 1])
+            if sd:
+                out[2 * k] += abs(lub_self[0] * v[k, 0]) + abs(lub_self[1] * v[k, 1])
+                out[2 * k + 1] += abs(lub_self[1] * v[k, 0]) + abs(lub_self[2] * v[k, 1])
+    if sd:
+        for e in range(lq.shape[0]):
+            p = lq[e]
+            i = pi[p]
+            j = pj[p]
+            for side in range(2):
+                a = i if side == 0 else j
+                c = j if side == 0 else i
+                if fixed[a]:
+                    continue
+                out[2 * a] += abs(lub[p, 0] * v[a, 0]) + abs(lub[p, 1] * v[a, 1])
+                out[2 * a + 1] += abs(lub[p, 1] * v[a, 0]) + abs(lub[p, 2] * v[a, 1])
+                if not fixed[c]:
+                    out[2 * a] += abs(lub[p, 3] * v[c, 0]) + abs(lub[p, 4] * v[c, 1])
+                    out[2 * a + 1] += abs(lub[p, 4] * v[c, 0]) + abs(lub[p, 5] * v[c, 1])
+    return out
+
+
 @njit(cache=True)
 def _sky_col(i, n4):
     """Position of unknown i of the augmented system (layout of :func:`_assemble_reduced`)
@@ -1477,14 +1572,17 @@ def _sky_precondition(r2, n, f, lptr, g, uptr, val, work, out):
 
 
 @njit(cache=True, nogil=True)
-def _gmres_sky(b, x, rtol, maxiter, restart, z, lz, cm, sxx, szz, pi, pj, mob, lq, lub,
+def _gmres_sky(b, x, rtol, btol, maxiter, restart, z, lz, cm, sxx, szz, pi, pj, mob, lq, lub,
                lub_self, fixed, sd, f, lptr, g, uptr, val, pidx, binv, qi, qpair, plub):
     """:func:`_gmres` compiled, on the operator of :func:`_apply_op`, right-preconditioned
     by the skyline factors (:func:`_sky_precondition`) and, where ``pidx`` is not
     empty, the exact solve on the cut's patch after them (:func:`_cut_patch`).
 
-    Returns (x, relative residual ||b - T x|| / ||b|| of the true residual,
-    preconditioner applications).
+    Stops when the relative residual ||b - T x|| / ||b|| is at most ``rtol``
+    or the backward error ||b - T x|| / (|| |T| |x| || + ||b||)
+    (:func:`_abs_balance`) at most ``btol``, both of the true residual.
+
+    Returns (x, relative residual, backward error, preconditioner applications).
     """
     n = z.shape[0]
     size = b.shape[0]
@@ -1496,12 +1594,18 @@ def _gmres_sky(b, x, rtol, maxiter, restart, z, lz, cm, sxx, szz, pi, pj, mob, l
     gx = np.empty(n)
     vq = np.empty((n, 2))
     tp = np.empty(np_)
+    sc = np.empty(size)
     nb = np.sqrt(np.dot(b, b))
     if nb == 0.0:
-        return np.zeros(size), 0.0, 0
+        return np.zeros(size), 0.0, 0.0, 0
     _apply_op(x, z, lz, cm, sxx, szz, pi, pj, mob, lq, lub, lub_self, fixed, sd, psi, v2, t)
     r = b - t
-    res = np.sqrt(np.dot(r, r)) / nb
+    nr = np.sqrt(np.dot(r, r))
+    res = nr / nb
+    _abs_balance(x, v2, pi, pj, lq, lub, lub_self, fixed, sd, sc)
+    den = np.sqrt(np.dot(sc, sc)) + nb
+    eta = nr / den
+    target = max(rtol * nb, btol * den)  # the absolute residual either test accepts
     its = 0
     m = max(1, min(restart, maxiter))
     vv = np.empty((m + 1, size))  # rows are written before they are read
@@ -1510,7 +1614,7 @@ def _gmres_sky(b, x, rtol, maxiter, restart, z, lz, cm, sxx, szz, pi, pj, mob, l
     gg = np.zeros(m + 1)
     cs = np.zeros(m)
     sn = np.zeros(m)
-    while res > rtol and its < maxiter:
+    while nr > target and its < maxiter:
         mm = min(m, maxiter - its)
         beta = np.sqrt(np.dot(r, r))
         vv[0] = r / beta
@@ -1549,7 +1653,7 @@ def _gmres_sky(b, x, rtol, maxiter, restart, z, lz, cm, sxx, szz, pi, pj, mob, l
             gg[k + 1] = -sn[k] * gg[k]
             gg[k] = cs[k] * gg[k]
             k_used = k + 1
-            if abs(gg[k + 1]) / nb <= 0.1 * rtol or hn == 0.0:
+            if abs(gg[k + 1]) <= 0.1 * target or hn == 0.0:
                 break
         # back substitution on the triangle h[:k_used, :k_used]
         y = np.zeros(k_used)
@@ -1562,10 +1666,16 @@ def _gmres_sky(b, x, rtol, maxiter, restart, z, lz, cm, sxx, szz, pi, pj, mob, l
             x = x + y[i] * zz[i]
         _apply_op(x, z, lz, cm, sxx, szz, pi, pj, mob, lq, lub, lub_self, fixed, sd, psi, v2, t)
         r = b - t
-        res = np.sqrt(np.dot(r, r)) / nb
+        nr = np.sqrt(np.dot(r, r))
+        res = nr / nb
         if not (res < np.inf):
+            eta = np.inf
             break
-    return x, res, its
+        _abs_balance(x, v2, pi, pj, lq, lub, lub_self, fixed, sd, sc)
+        den = np.sqrt(np.dot(sc, sc)) + nb
+        eta = nr / den
+        target = max(rtol * nb, btol * den)
+    return x, res, eta, its
 
 
 @njit(cache=True, nogil=True)

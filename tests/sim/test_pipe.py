@@ -135,7 +135,10 @@ def test_tight_clusters_are_solved_and_settle_as_one_body(kind):
     xz = np.vstack([cl, rest])
     ps = PipeSolver(box, "sd", n)
     v = ps.terminal_velocities(xz)
-    assert ps.last["residual"] <= 1e-10 and ps.last["iterations"] >= 1
+    # measured: the chain to 1e-10; the plug meets the backward-error test
+    # first (1.5e-15 at a relative residual of 1.7e-10, 7 applications)
+    assert ps.last["residual"] <= 1e-10 or ps.last["backward_error"] <= 1e-14
+    assert ps.last["iterations"] >= 1
     assert np.all(np.isfinite(v))
     k = len(cl)
     # the touching spheres move (nearly) rigidly: their z speeds agree to
@@ -143,6 +146,30 @@ def test_tight_clusters_are_solved_and_settle_as_one_body(kind):
     assert np.ptp(v[:k, 1]) < 1e-4 * np.max(np.abs(v[:k, 1]))
     v_dense = terminal_velocities(_pos3(xz), box, "sd", method="direct")
     assert np.max(np.abs(v - v_dense[:, [0, 2]])) < 1e-6
+
+
+def test_a_stiff_plug_below_the_residual_floor_is_accepted_by_its_backward_error():
+    # 240 spheres in 80 rows at gap 1e-6: lubrication ~ 1/gap, and the
+    # residual of T G = F cannot be computed below ~eps ||L|| ||v||
+    n = 300
+    box = _box(n)
+    cl = _plug(80, 1e-6)
+    xz = np.vstack([cl, random_placement(n - len(cl), box, 7, wall=cl)])
+    # the relative-residual test alone: GMRES stagnates (measured 1.53e-10
+    # after 197 applications, backward error 9.8e-16 all along)
+    with pytest.raises(HydroError, match=r"relative residual 1\.\d+e-10 .* backward error"):
+        PipeSolver(box, "sd", n, btol=0.0).terminal_velocities(xz)
+    ps = PipeSolver(box, "sd", n)
+    v = ps.terminal_velocities(xz)
+    assert ps.last["stop"] == "backward error" and ps.n_floor == 1
+    assert ps.last["backward_error"] <= 1e-14 and 1e-10 < ps.last["residual"] < 1e-8
+    assert ps.last["iterations"] < 20  # measured 7
+    v_dense = terminal_velocities(_pos3(xz), box, "sd", method="direct")
+    assert np.max(np.abs(v - v_dense[:, [0, 2]])) < 1e-6
+    # a dilute system: || |T| |G| || ~ ||F||, the residual test decides
+    ps = PipeSolver(box, "sd", n)
+    ps.terminal_velocities(random_placement(n, box, 3))
+    assert ps.last["stop"] == "residual" and ps.last["residual"] <= 1e-10 and ps.n_floor == 0
 
 
 def test_rpy_settling_kernel_equals_the_mobility_product():
