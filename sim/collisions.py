@@ -26,7 +26,9 @@ vector between the centres, u_n the approach speed):
   projection of each resting cluster (the contact LCP, by projected
   Gauss-Seidel and, where that does not converge, by proximal steps on
   A + 1e-6 I, each solved by block principal pivoting or, where that
-  wanders, projected Newton), so the exact relaxation keeps them; the event search skips
+  wanders, projected Newton), so the exact relaxation keeps them (after an
+  event only the clusters of its two spheres are projected again, on v and
+  v_t alike, so both keep the same rows); the event search skips
   them, a pair whose unconstrained motion separates it is let go by the
   projection (zero impulse) and leaves the list once its gap exceeds REST_GAP.
 - St' = 0 (no inertia, v = v_t): a contact constraint removes the
@@ -72,6 +74,8 @@ REST_MARKS = 8
 REST_PIVOTS = 40
 #: projected Newton steps of the resting LCP before it gives up (to Gauss-Seidel)
 REST_NEWTON = 200
+#: projected Newton steps without halving the violation after which it stops
+REST_STALL = 8
 #: proximal shift of the resting LCP's direct solve (redundant contacts and closed
 #: rings make A singular; each proximal step solves A + REST_REG I)
 REST_REG = 1e-6
@@ -959,7 +963,7 @@ def _sparse_mv(x, nb_ptr, nb, nbv, diag, eps, out):
 
 
 @njit(cache=True)
-def _lcp_newton(q, x, nb_ptr, nb, nbv, diag, eps, tol, sub, idx, pos, env, rhs, free):
+def _lcp_newton(q, x, nb_ptr, nb, nbv, diag, eps, tol, accept, sub, idx, pos, env, rhs, free):
     """Projected Newton on min 1/2 x.M x + q.x, x >= 0 (M = A + eps I), in place.
 
     Bertsekas (1982, SIAM J. Control Optim. 20, 221): the rows at their
@@ -967,16 +971,24 @@ def _lcp_newton(q, x, nb_ptr, nb, nbv, diag, eps, tol, sub, idx, pos, env, rhs, 
     others (:func:`_free_factor`), projected onto x >= 0 and shortened by
     Armijo backtracking, so the objective falls at every step. Returns True
     when the LCP's conditions hold within ``tol`` (w = M x + q >= -tol, and
-    |w| <= tol where x > 0). Where pivoting (:func:`_lcp_direct`) wanders
-    through hundreds of exchanges (measured in a plug of 238 contacts, warm
-    start 40-136 rows wrong), this ends in 43-82 steps.
+    |w| <= tol where x > 0), or within ``accept`` once the steps stall there
+    (the violation not halved in REST_STALL steps: measured in plugs of
+    329-334 contacts, degenerate rows held it at 3e-12 to 8e-11 for 180
+    steps). Where
+    pivoting (:func:`_lcp_direct`) wanders through hundreds of exchanges
+    (measured in a plug of 238 contacts, warm start 40-136 rows wrong),
+    this ends in 43-82 steps.
     """
     mc = x.shape[0]
     g = np.empty(mc)
     mx = np.empty(mc)
     xn = np.empty(mc)
+    w_ = np.empty(mc)
     for p in range(mc):
         x[p] = max(0.0, x[p])
+    best = np.inf
+    since = 0
+    kkt = np.inf
     for _ in range(REST_NEWTON):
         _sparse_mv(x, nb_ptr, nb, nbv, diag, eps, mx)
         kkt = 0.0
@@ -987,6 +999,13 @@ def _lcp_newton(q, x, nb_ptr, nb, nbv, diag, eps, tol, sub, idx, pos, env, rhs, 
             f0 += x[p] * (0.5 * mx[p] + q[p])
         if kkt <= tol:
             return True
+        if kkt < 0.5 * best:
+            best = kkt
+            since = 0
+        else:
+            since += 1
+            if since >= REST_STALL and kkt <= accept:
+                return True
         hold = min(1e-12, kkt)
         for p in range(mc):
             free[p] = not (x[p] <= hold and g[p] > 0.0)
@@ -997,9 +1016,10 @@ def _lcp_newton(q, x, nb_ptr, nb, nbv, diag, eps, tol, sub, idx, pos, env, rhs, 
             rhs[a_] = -g[idx[a_]]
         _envelope_solve(sub, rhs, k, env)
         a = 1.0
+        f1 = f0
         for _ls in range(50):
             for p in range(mc):
-                xn[p] = x[p]
+                xn[p] = 0.0 if not free[p] else x[p]  # held rows (x <= 1e-12) go to 0
             for a_ in range(k):
                 p = idx[a_]
                 xn[p] = max(0.0, x[p] + a * rhs[a_])
@@ -1012,9 +1032,30 @@ def _lcp_newton(q, x, nb_ptr, nb, nbv, diag, eps, tol, sub, idx, pos, env, rhs, 
             if f1 <= f0 + 1e-4 * dec:
                 break
             a *= 0.5
+        if a < 1e-2:
+            # the projection bends the step too much: the feasible part of the
+            # Newton step instead, up to the first row that reaches 0 (the
+            # objective falls along it, a convex quadratic with its minimum at 1)
+            amax = 1.0
+            for a_ in range(k):
+                d = rhs[a_]
+                if d < 0.0:
+                    amax = min(amax, x[idx[a_]] / -d)
+            for p in range(mc):
+                w_[p] = 0.0 if not free[p] else x[p]
+            for a_ in range(k):
+                p = idx[a_]
+                w_[p] = max(0.0, x[p] + amax * rhs[a_])
+            _sparse_mv(w_, nb_ptr, nb, nbv, diag, eps, mx)
+            fr = 0.0
+            for p in range(mc):
+                fr += w_[p] * (0.5 * mx[p] + q[p])
+            if fr < f1:
+                for p in range(mc):
+                    xn[p] = w_[p]
         for p in range(mc):
             x[p] = xn[p]
-    return False
+    return kkt <= accept  # the violation before the last step
 
 
 @njit(cache=True)
@@ -1132,8 +1173,8 @@ def _lcp_direct(v, rows, pi, pj, pnx, pnz, pb, lam, tol, flags, bit):
             # Newton from the last proximal solution (monotone in the objective)
             for p in range(mc):
                 x[p] = xprev[p]
-            solved = _lcp_newton(qs, x, nb_ptr, nb, nbv, diag, eps, 1e-3 * tol, sub, idx,
-                                 pos, env, rhs, active)
+            solved = _lcp_newton(qs, x, nb_ptr, nb, nbv, diag, eps, 1e-3 * tol, tol, sub,
+                                 idx, pos, env, rhs, active)
             if not solved:
                 break
             _sparse_mv(x, nb_ptr, nb, nbv, diag, eps, w)
@@ -1146,7 +1187,9 @@ def _lcp_direct(v, rows, pi, pj, pnx, pnz, pb, lam, tol, flags, bit):
         for p in range(mc):
             worst = max(worst, eps * (x[p] - xprev[p]) - w[p])
             xprev[p] = x[p]
-        if worst <= 1e-3 * tol:
+        if worst <= 1e-3 * tol or (worst <= tol and worst > 0.1 * last_worst):
+            # done, or within tol and converging slowly (a step gains less
+            # than 10x): the rest of the way to tol / 1000 is not worth its steps
             ok = True
             break
         if worst > tol and worst > 0.1 * last_worst:
@@ -1241,9 +1284,11 @@ def _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz, dt, rmark, rcount,
     projection leaves (the largest violation is returned) shows at the end
     of the step as overlap, which is measured and repaired like any other.
 
-    ``sa``, ``sb``: as in :func:`_project_rest` (only with ``on_vt``
-    False); the flags of :func:`_project_rest` are column 2 of ``rest``
-    (bit 0 for v, bit 1 for v_t).
+    ``sa``, ``sb``: as in :func:`_project_rest`, on v and (``on_vt``) on
+    vtc, which is reset to vt on those clusters' spheres only (a new
+    resting pair changes its own cluster, whose projection the other
+    clusters do not see); the flags of :func:`_project_rest` are column 2
+    of ``rest`` (bit 0 for v, bit 1 for v_t).
 
     Returns (kinetic energy the projection of v removed, per sphere mass,
     U0^2; the largest violation left on v or vtc, U0).
@@ -1252,13 +1297,27 @@ def _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz, dt, rmark, rcount,
     first, order = _components(xz.shape[0], pi, pj, n_rest)
     flags = rest[:n_rest, 2]
     removed, worst, _ = _project_rest(v, pi, pj, pnx, pnz, pb, n_rest, first, order, flags, 0,
-                                      -1 if on_vt else sa, sb)
+                                      sa, sb)
     if on_vt:
-        for i in range(vt.shape[0]):
-            vtc[i, 0] = vt[i, 0]
-            vtc[i, 1] = vt[i, 1]
+        if sa < 0:
+            for i in range(vt.shape[0]):
+                vtc[i, 0] = vt[i, 0]
+                vtc[i, 1] = vt[i, 1]
+        else:
+            for k in range(first.shape[0] - 1):
+                rows = order[first[k]:first[k + 1]]
+                mine = False
+                for c in rows:
+                    if pi[c] == sa or pi[c] == sb or pj[c] == sa or pj[c] == sb:
+                        mine = True
+                if mine:
+                    for c in rows:
+                        for s in (pi[c], pj[c]):
+                            if s >= 0:
+                                vtc[s, 0] = vt[s, 0]
+                                vtc[s, 1] = vt[s, 1]
         _, worst_t, _ = _project_rest(vtc, pi, pj, pnx, pnz, pb, n_rest, first, order, flags,
-                                      1, -1, -1)
+                                      1, sa, sb)
         worst = max(worst, worst_t)
     rcount[:] = 0
     for c in range(n_rest):
@@ -1479,14 +1538,15 @@ def advance_contacts(xz, v, vt, wall, lx, lz, st, dt, max_events, check, rest_sp
                 n_rest += 1
                 stats[2] += 1
                 stats[1] += _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz, dt,
-                                          rmark, rcount, True)[0]
+                                          rmark, rcount, True, i, j)[0]
             else:
                 _resolve_e(xz, v, wall, i, j, lx, lz, e)
                 if _rests(rmark, rcount, i) or (j >= 0 and _rests(rmark, rcount, j)):
                     # an impulse on a sphere of a resting cluster must not
-                    # drive it into its resting partners either
+                    # drive it into its resting partners either; v_t is held
+                    # on the same rows, so the relaxation keeps them
                     stats[1] += _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz,
-                                              dt, rmark, rcount, False, i, j)[0]
+                                              dt, rmark, rcount, True, i, j)[0]
         elif elastic:
             _resolve(xz, v, wall, i, j, lx, lz, st, wet, -1.0)
         else:

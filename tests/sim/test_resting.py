@@ -289,7 +289,7 @@ def test_projected_newton_matches_pivoting_on_a_singular_cluster():
         x = np.zeros(m)
         work = (np.empty((m, m)), np.empty(m, np.int64), np.empty(m, np.int64),
                 np.empty(m, np.int64), np.empty(m), np.empty(m, np.bool_))
-        assert _lcp_newton(q, x, nb_ptr, nb, nbv, diag, eps, 1e-13, *work)
+        assert _lcp_newton(q, x, nb_ptr, nb, nbv, diag, eps, 1e-13, 1e-13, *work)
         w = np.empty(m)
         _sparse_mv(x, nb_ptr, nb, nbv, diag, eps, w)
         w += q
@@ -349,3 +349,39 @@ def test_resting_threshold_does_not_touch_st0_and_ballistic_runs(label):
     assert np.array_equal(runs[0].velocities, runs[1].velocities)
     assert runs[1].n_rest_events == 0
 
+
+
+def test_an_event_in_one_cluster_reprojects_that_cluster_alone_on_v_and_vt():
+    # two closed packings far apart; an impulse on a sphere of the first is
+    # held on its own cluster, on v and on v_t, and the second is untouched
+    from sim.collisions import REST_MARKS, _hold_resting
+    rng = np.random.default_rng(3)
+    a, rest_a = _closed_packing(4)
+    b = a + [0.0, 30.0]
+    xz = np.vstack([a, b])
+    na = len(a)
+    pairs = np.vstack([rest_a, rest_a + na])
+    rest = np.zeros((len(pairs) + 4, 3), np.int64)
+    rest[:len(pairs), :2] = pairs
+    m = len(pairs)
+    n = len(xz)
+    v = rng.normal(size=(n, 2))
+    vt = rng.normal(size=(n, 2))
+    vtc = vt.copy()
+    rmark = np.empty((n, REST_MARKS), np.int64)
+    rcount = np.zeros(n, np.int64)
+    args = (NO_WALL, rest, m, 6.0, 80.0, 0.1, rmark, rcount)
+    _hold_resting(xz, v, vt, vtc, *args, True)
+    v[2] += [0.3, -0.7]  # an impulse on sphere 2 (first packing)
+    v_before, vtc_before = v.copy(), vtc.copy()
+    _, worst = _hold_resting(xz, v, vt, vtc, *args, True, 2, -1)
+    assert worst <= 1e-10
+    assert np.array_equal(v[na:], v_before[na:]) and np.array_equal(vtc[na:], vtc_before[na:])
+    assert not np.allclose(v[:na], v_before[:na])
+    # the first packing's v_t is projected afresh from vt: as a full hold does
+    v_full, vtc_full = v_before.copy(), vt.copy()
+    rest_full = rest.copy()
+    _hold_resting(xz, v_full, vt, vtc_full, NO_WALL, rest_full, m, 6.0, 80.0, 0.1, rmark,
+                  rcount, True)
+    assert np.max(np.abs(vtc[:na] - vtc_full[:na])) < 1e-9
+    assert np.max(np.abs(v[:na] - v_full[:na])) < 1e-9
