@@ -55,6 +55,12 @@ def add_arguments(p):
     p.add_argument("--budget", type=positive_float, default=1.0, metavar="GB",
                    help="largest run file in GB (1e9 bytes; default 1): sets the kymograph "
                         "and frame intervals; a run over it is refused")
+    p.add_argument("--hours", type=positive_float, default=1.0, metavar="H",
+                   help="wall-time budget of the whole study on --workers: the costliest "
+                        "(St', Lz) are left out until the projected time fits, and listed "
+                        "(default 1)")
+    p.add_argument("--no-time-budget", action="store_true",
+                   help="run every (St', Lz), whatever its projected time")
     p.add_argument("--plan", action="store_true",
                    help="run nothing: print the planned runs, their record lengths, storage "
                         "intervals, projected file sizes and estimated wall time")
@@ -106,6 +112,7 @@ def main(args):
         raise CommandError("--plan and --report-only exclude each other")
     over, label, note = hydro_settings(args)
     budget = args.budget * 1e9
+    hours = None if args.no_time_budget else args.hours
     try:
         if args.plan:
             import json
@@ -116,7 +123,8 @@ def main(args):
             plan = pipe_length_plan(args.out, lengths=args.lengths, st_values=args.st,
                                     seeds=args.seeds, overrides=over, f0_factor=args.f0_factor,
                                     t_record=args.t_record, t_skip=args.t_skip,
-                                    budget_bytes=budget, n_workers=args.workers)
+                                    budget_bytes=budget, n_workers=args.workers,
+                                    hours=hours)
             plan["settings"]["hydro_label"] = label
             md = plan_markdown(plan)
             print(md, end="")
@@ -131,7 +139,7 @@ def main(args):
                                 seeds=args.seeds, overrides=over, hydro_label=label,
                                 accuracy_note=note, f0_factor=args.f0_factor,
                                 t_record=args.t_record, t_skip=args.t_skip,
-                                budget_bytes=budget)
+                                budget_bytes=budget, hours=hours, n_workers=args.workers)
             print(pipe_length_markdown(s))
             print("wrote " + ", ".join(s["paths"].values()))
             return 0
@@ -141,7 +149,7 @@ def main(args):
                             t_record=args.t_record, t_skip=args.t_skip,
                             scheduler=args.scheduler, n_workers=args.workers,
                             retries=args.retries, progress=not args.no_progress,
-                            budget_bytes=budget)
+                            budget_bytes=budget, hours=hours)
     except (ValueError, RunFileError) as exc:
         raise CommandError(str(exc)) from None
     print(pipe_length_markdown(s))

@@ -117,12 +117,19 @@ VC_MEASURED = {10.0: {80.0: (0.0998, 0.0782), 160.0: (0.0661, 0.0652)},
                100.0: {80.0: (0.2383, 0.2036), 160.0: (0.1374, 0.1362),
                        320.0: (0.1066, 0.1041)}}
 #: Cost of the study's runs, ms of one process per sample of 0.3 a/U0, at the
-#: `auto` 5 % settings: {Lz: (fastest, median)} of 3 repeats of `Simulation.step`
-#: under the shared machine's load (assets/pipe_length.md; 80-320: single
-#: measurements, both columns alike).  Without jams: a jammed St' = 10 run costs
-#: 100-400 times more per sample.
-COST_MS_PER_SAMPLE = {80.0: (0.021, 0.021), 160.0: (0.18, 0.18), 320.0: (1.3, 1.3),
-                      640.0: (4.5, 6.3), 1280.0: (11.7, 36.7), 2560.0: (65.0, 133.0)}
+#: `auto` 5 % settings (sd, r_lub 5, v_t every 4 steps, dt 0.3), seed 0:
+#: {St': {Lz: (fastest, slowest)}} of 3 windows of `Simulation.step` (800-4000
+#: steps each, CPU time, one process beside another).  St' = 100: from t = 60
+#: (bands, no plug).  St' = 10: at Lz = 80, 160 from t = 3000 (clustered); at
+#: Lz = 320 the third window is the plug forming (t = 1860-2760: 0.48, 0.93,
+#: 8.2 ms); at Lz = 1280 the fastest is t = 60-780 and the slowest a saved plug
+#: of 800 resting pairs (t = 3779, 100 steps: 113 ms in the contacts, ~3 ms in
+#: the hydrodynamics).  Lengths between are interpolated in log-log.
+COST_MS_PER_SAMPLE = {
+    10.0: {80.0: (0.025, 0.033), 160.0: (0.26, 0.35), 320.0: (0.48, 8.2),
+           1280.0: (1.12, 116.0)},
+    100.0: {80.0: (0.023, 0.027), 160.0: (0.097, 0.106), 320.0: (0.49, 0.52),
+            640.0: (0.38, 0.69), 1280.0: (0.74, 1.05)}}
 #: Transient not analysed, a/U0.
 T_SKIP = 1500.0
 #: A kymograph bin is dense above this multiple of the row's mean (smoothed over 4 a).
@@ -273,18 +280,28 @@ def pipe_grid(lz):
                         position_every=POSITION_EVERY, compact_slabs=True)
 
 
-def cost_per_sample(lz):
-    """(fastest, median) ms per sample of one run at the `auto` 5 % settings.
+def cost_per_sample(lz, st=100.0):
+    """(fastest, slowest) ms per sample of one run at the `auto` 5 % settings.
 
-    :data:`COST_MS_PER_SAMPLE` interpolated in log Lz - log cost (and
-    extrapolated with the nearest segment's slope).
+    :data:`COST_MS_PER_SAMPLE` of the measured St' nearest ``st`` (in log St';
+    0 takes the smallest, inf the largest), interpolated in log Lz - log cost
+    (and extrapolated with the nearest segment's slope).
     """
     lz = float(lz)
-    xs = sorted(COST_MS_PER_SAMPLE)
+    keys = sorted(COST_MS_PER_SAMPLE)
+    st = float(st)
+    if st <= 0.0:
+        key = keys[0]
+    elif math.isinf(st):
+        key = keys[-1]
+    else:
+        key = min(keys, key=lambda k: abs(math.log(k / st)))
+    table = COST_MS_PER_SAMPLE[key]
+    xs = sorted(table)
     out = []
     for col in (0, 1):
         lx = np.log(xs)
-        ly = np.log([COST_MS_PER_SAMPLE[x][col] for x in xs])
+        ly = np.log([table[x][col] for x in xs])
         x = math.log(lz)
         i = int(np.clip(np.searchsorted(lx, x) - 1, 0, len(xs) - 2))
         slope = (ly[i + 1] - ly[i]) / (lx[i + 1] - lx[i])
@@ -367,6 +384,72 @@ def pipe_length_specs(out_dir, lengths=DEFAULT_LENGTHS, st_values=DEFAULT_ST, se
                 specs.append(PipeRun(st, lz, seed, params, t_end, float(t_skip), storage.grid,
                                      path, storage, vc))
     return specs
+
+
+def run_cost_s(spec):
+    """Projected core seconds of one run, (fastest, slowest): :func:`cost_per_sample`
+    of its St' and Lz times its samples."""
+    n = int(round(spec.t_end / DT_SAMPLE))
+    return tuple(c * 1e-3 * n for c in cost_per_sample(spec.lz, spec.st))
+
+
+def _lpt_wall(costs, n_workers):
+    """Wall time of ``costs`` (s) on ``n_workers``: longest first onto the least loaded."""
+    load = [0.0] * max(1, int(n_workers))
+    for c in sorted(costs, reverse=True):
+        load[int(np.argmin(load))] += c
+    return max(load)
+
+
+def fit_time_budget(specs, hours, n_workers=2):
+    """Leave out the costliest (St', Lz) until the study fits ``hours`` of wall time.
+
+    The projected wall time (:func:`run_cost_s`, slowest column, scheduled
+    longest first on ``n_workers``) of the runs kept is at most ``hours``;
+    (St', Lz) cells are dropped whole, the costliest per run first.
+
+    Parameters
+    ----------
+    specs : list of PipeRun
+    hours : float or None
+        Wall-time budget, hours; None keeps every run.
+    n_workers : int
+
+    Returns
+    -------
+    kept : list of PipeRun
+    dropped : dict
+        Cell key (``st10_lz640``) -> {"st", "lz", "s_per_run" (projected, slowest),
+        "ms_per_sample" (fastest, slowest)}.
+    """
+    if hours is None:
+        return list(specs), {}
+    if not (isinstance(hours, (int, float)) and math.isfinite(hours) and hours > 0):
+        raise ValueError(f"hours must be a positive number of hours, got {hours!r}")
+    cells = {}
+    for s in specs:
+        cells.setdefault(_cell_key(s), []).append(s)
+    keep = dict(cells)
+    dropped = {}
+    by_cost = sorted(cells, key=lambda k: -run_cost_s(cells[k][0])[1])
+    for key in by_cost:
+        wall = _lpt_wall([run_cost_s(s)[1] for v in keep.values() for s in v], n_workers)
+        if wall <= hours * 3600.0:
+            break
+        s0 = keep.pop(key)[0]
+        dropped[key] = {"st": s0.st, "lz": s0.lz, "s_per_run": run_cost_s(s0)[1],
+                        "ms_per_sample": list(cost_per_sample(s0.lz, s0.st))}
+    return [s for s in specs if _cell_key(s) in keep], dropped
+
+
+def _time_note(dropped, hours, n_workers):
+    if not dropped:
+        return ""
+    items = [f"St' = {_tag(d['st'])}, Lz = {d['lz']:g} ({_hours(d['s_per_run'])} per run at "
+             f"{d['ms_per_sample'][1]:.3g} ms per sample)" for d in dropped.values()]
+    return (f"Not run, over the time budget of {hours:g} h on {n_workers} workers (projected "
+            "from the measured cost per sample, `COST_MS_PER_SAMPLE`, slowest window): "
+            + "; ".join(items) + ".")
 
 
 def count_bands(kymo, dz=KYMO_BIN, height=SLAB_HEIGHT, factor=BAND_FACTOR):
@@ -715,6 +798,8 @@ def pipe_length_markdown(summary):
                   ""]
     if summary.get("missing"):
         lines += ["Not run: " + ", ".join(summary["missing"]), ""]
+    if summary.get("not_run_note"):
+        lines += [summary["not_run_note"], ""]
     return "\n".join(lines)
 
 
@@ -848,7 +933,7 @@ def _storage_row(spec):
 
 def pipe_length_plan(out_dir, lengths=DEFAULT_LENGTHS, st_values=DEFAULT_ST, seeds=3,
                      overrides=None, f0_factor=4.0, t_record=None, t_skip=T_SKIP,
-                     budget_bytes=DEFAULT_BUDGET, n_workers=2, vc_guess=None):
+                     budget_bytes=DEFAULT_BUDGET, n_workers=2, vc_guess=None, hours=None):
     """The study's runs, record lengths, storage and estimated cost; nothing is run.
 
     Parameters are those of :func:`run_pipe_length`.
@@ -860,11 +945,14 @@ def pipe_length_plan(out_dir, lengths=DEFAULT_LENGTHS, st_values=DEFAULT_ST, see
         ``seeds``, ``ms_per_sample`` (fastest, median; :func:`cost_per_sample`),
         ``wall_s_per_run`` (the same two)), ``settings``, ``total_core_s``
         (fastest, median), ``wall_s`` on ``n_workers`` (longest runs first onto
-        the least loaded worker; fastest, median), ``refused`` (keys whose file
-        would exceed the budget; left out of the totals).
+        the least loaded worker; fastest, slowest), ``refused`` (keys whose file
+        would exceed the budget; left out of the totals), ``over_time`` (cells
+        :func:`fit_time_budget` leaves out for ``hours``; also left out).
     """
     specs = pipe_length_specs(out_dir, lengths, st_values, seeds, overrides, f0_factor,
                               t_record, t_skip, vc_guess=vc_guess, budget_bytes=budget_bytes)
+    fitting = [s for s in specs if s.storage.fits]
+    _, over_time = fit_time_budget(fitting, hours, n_workers)
     rows, seen = [], set()
     for s in specs:
         key = _cell_key(s)
@@ -876,22 +964,18 @@ def pipe_length_plan(out_dir, lengths=DEFAULT_LENGTHS, st_values=DEFAULT_ST, see
         r["seeds"] = int(seeds)
         r["vc_rule"] = ("fixed record (--t-record)" if t_record is not None else
                         "given V_c" if vc_guess is not None else planned_vc(s.lz, s.st)[1])
-        cost = cost_per_sample(s.lz)
-        r["ms_per_sample"] = list(cost)
-        r["wall_s_per_run"] = [c * 1e-3 * (r["n_samples"] - 1) for c in cost]
+        r["ms_per_sample"] = list(cost_per_sample(s.lz, s.st))
+        r["wall_s_per_run"] = list(run_cost_s(s))
+        r["over_time"] = key in over_time
         rows.append(r)
-    walls = []
-    runnable = [r for r in rows if r["fits"]]
-    for col in (0, 1):
-        load = [0.0] * max(1, int(n_workers))
-        jobs = sorted((r["wall_s_per_run"][col] for r in runnable for _ in range(r["seeds"])),
-                      reverse=True)
-        for j in jobs:
-            load[int(np.argmin(load))] += j
-        walls.append(max(load))
+    runnable = [r for r in rows if r["fits"] and not r["over_time"]]
+    walls = [_lpt_wall([r["wall_s_per_run"][col] for r in runnable for _ in range(r["seeds"])],
+                       n_workers) for col in (0, 1)]
     p0 = specs[0].params
-    return {"schema": "granviz.pipe_length_plan", "schema_version": 1, "rows": rows,
+    return {"schema": "granviz.pipe_length_plan", "schema_version": 2, "rows": rows,
             "refused": [r["key"] for r in rows if not r["fits"]],
+            "over_time": sorted(over_time), "hours": hours,
+            "time_note": _time_note(over_time, hours, n_workers) if hours else "",
             "total_core_s": [sum(r["wall_s_per_run"][c] * r["seeds"] for r in runnable)
                              for c in (0, 1)],
             "wall_s": walls, "n_workers": int(n_workers),
@@ -919,11 +1003,12 @@ def plan_markdown(plan):
              "of 0.3 a/U0; the kymograph (1 a bins, float64) and the frames (positions and "
              "velocities) as often as the budget allows (`granviz.runs.storage.plan_storage`). "
              "Wall time from measured costs per sample at the `auto` 5 % settings "
-             "(fastest / median of 3 under load; jams not included)."), "",
+             "(fastest / slowest of 3 windows, `COST_MS_PER_SAMPLE`; St' = 10's slowest "
+             "is its plug)."), "",
              ("| St' | Lz | N | V_c planned | rule | record (a/U0) | run (a/U0) | samples | "
              "slabs | kymograph every (a/U0) | frames every (a/U0) | projected MB | fits | "
-             "ms / sample | wall / run |"),
-             "|" + "---|" * 15]
+             "ms / sample | core time / run | in the time budget |"),
+             "|" + "---|" * 16]
     for r in plan["rows"]:
         vc = "-" if not math.isfinite(r["vc_planned"]) else f"{r['vc_planned']:.4f}"
         lines.append("| " + " | ".join([
@@ -933,12 +1018,15 @@ def plan_markdown(plan):
             f"{r['position_dt']:g}" if r["fits"] else "-",
             f"{r['projected_bytes'] / 1e6:.0f}", "yes" if r["fits"] else "**no**",
             f"{r['ms_per_sample'][0]:.3g} / {r['ms_per_sample'][1]:.3g}",
-            f"{_hours(r['wall_s_per_run'][0])} / {_hours(r['wall_s_per_run'][1])}"]) + " |")
-    lines += ["", (f"{st['seeds']} seed(s) per row; runs within the budget: total "
+            f"{_hours(r['wall_s_per_run'][0])} / {_hours(r['wall_s_per_run'][1])}",
+            "**no**" if r["over_time"] else "yes"]) + " |")
+    lines += ["", (f"{st['seeds']} seed(s) per row; runs within the budgets: total "
               f"{_hours(plan['total_core_s'][0])} / "
               f"{_hours(plan['total_core_s'][1])} of one core; on {plan['n_workers']} workers "
               f"about {_hours(plan['wall_s'][0])} / {_hours(plan['wall_s'][1])} "
-              "(fastest / median cost).")]
+              "(fastest / slowest cost).")]
+    if plan.get("time_note"):
+        lines += ["", plan["time_note"]]
     if plan["refused"]:
         lines += ["", "Over the budget, refused by a run: " + ", ".join(plan["refused"])
                   + " (the slab series alone, or with the coarsest kymograph and frames, "
@@ -978,12 +1066,15 @@ def write_outputs(out_dir, summary):
 
 def report_finished(out_dir, lengths=DEFAULT_LENGTHS, st_values=DEFAULT_ST, seeds=3,
                     overrides=None, hydro_label=None, accuracy_note=None, f0_factor=4.0,
-                    t_record=None, t_skip=T_SKIP, z=2.0, budget_bytes=DEFAULT_BUDGET):
+                    t_record=None, t_skip=T_SKIP, z=2.0, budget_bytes=DEFAULT_BUDGET,
+                    hours=None, n_workers=2):
     """Analyse the finished run files of the study in ``out_dir`` (no simulation).
 
     The runs of :func:`pipe_length_specs` whose complete file is present and
     reaches its end time are analysed in this process; the others are listed
-    under ``missing`` in the summary.  Writes the outputs (:func:`write_outputs`).
+    under ``missing`` in the summary, but for the cells :func:`fit_time_budget`
+    leaves out for ``hours`` on ``n_workers`` (``not_run``).  Writes the
+    outputs (:func:`write_outputs`).
 
     Returns
     -------
@@ -993,6 +1084,7 @@ def report_finished(out_dir, lengths=DEFAULT_LENGTHS, st_values=DEFAULT_ST, seed
     wall0 = _time.perf_counter()
     specs = pipe_length_specs(out_dir, lengths, st_values, seeds, overrides, f0_factor,
                               t_record, t_skip, budget_bytes=budget_bytes)
+    specs, over_time = fit_time_budget(specs, hours, n_workers)
     runs = []
     for s in specs:
         st = file_state(s.path) if os.path.exists(s.path) else None
@@ -1004,6 +1096,8 @@ def report_finished(out_dir, lengths=DEFAULT_LENGTHS, st_values=DEFAULT_ST, seed
         runs.append(r)
     summary = _finish_summary(runs, specs, lengths, st_values, seeds, f0_factor, t_skip,
                               t_record, hydro_label, accuracy_note, z, wall0)
+    summary["not_run"] = over_time
+    summary["not_run_note"] = _time_note(over_time, hours, n_workers) if hours else ""
     summary["failed"] = {}
     summary["paths"] = write_outputs(out_dir, summary)
     return summary
@@ -1012,7 +1106,8 @@ def report_finished(out_dir, lengths=DEFAULT_LENGTHS, st_values=DEFAULT_ST, seed
 def run_pipe_length(out_dir, lengths=DEFAULT_LENGTHS, st_values=DEFAULT_ST, seeds=3,
                     overrides=None, hydro_label=None, accuracy_note=None, f0_factor=4.0,
                     t_record=None, t_skip=T_SKIP, scheduler=None, n_workers=2, retries=3,
-                    progress=True, z=2.0, on_submit=None, budget_bytes=DEFAULT_BUDGET):
+                    progress=True, z=2.0, on_submit=None, budget_bytes=DEFAULT_BUDGET,
+                    hours=None):
     """Run the study on Dask and write ``pipe_length.json``/``.md`` and the figures.
 
     Parameters
@@ -1037,6 +1132,10 @@ def run_pipe_length(out_dir, lengths=DEFAULT_LENGTHS, st_values=DEFAULT_ST, seed
     budget_bytes : float
         Size each run file should stay within; a (St', Lz) whose plan does not
         fit is a ValueError before anything runs.
+    hours : float, optional
+        Wall-time budget of the whole study on ``n_workers``: the costliest
+        (St', Lz) are left out until the projected time fits
+        (:func:`fit_time_budget`); they are listed under ``not_run``.
 
     Returns
     -------
@@ -1055,6 +1154,9 @@ def run_pipe_length(out_dir, lengths=DEFAULT_LENGTHS, st_values=DEFAULT_ST, seed
             f"{key}: {st.projected_bytes / 1e9:.2f} GB projected (slab series "
             f"{st.samples_bytes / 1e9:.2f} GB); raise --budget, shorten the record or "
             "leave the length out (see --plan)")
+    specs, over_time = fit_time_budget(specs, hours, n_workers)
+    if not specs:
+        raise ValueError(f"no run fits the time budget of {hours:g} h: raise --hours")
     out_dir = os.fspath(out_dir)
     os.makedirs(out_dir, exist_ok=True)
     wall0 = _time.perf_counter()
@@ -1069,6 +1171,8 @@ def run_pipe_length(out_dir, lengths=DEFAULT_LENGTHS, st_values=DEFAULT_ST, seed
     runs = [results[s.key] for s in specs if s.key in results]
     summary = _finish_summary(runs, specs, lengths, st_values, seeds, f0_factor, t_skip,
                               t_record, hydro_label, accuracy_note, z, wall0)
+    summary["not_run"] = over_time
+    summary["not_run_note"] = _time_note(over_time, hours, n_workers) if hours else ""
     summary["scheduler"] = address
     summary["workers_seen"] = workers_seen
     summary["failed"] = failed

@@ -102,10 +102,37 @@ def test_plan_of_the_whole_study_fits_the_budget_up_to_1280(tmp_path):
     assert sorted(plan["refused"]) == ["st100_lz2560", "st10_lz2560"]
     # the wall time is the measured cost per sample times the samples
     r = rows[(100.0, 640.0)]
-    assert r["wall_s_per_run"][0] == pytest.approx(cost_per_sample(640)[0] * 1e-3
+    assert r["wall_s_per_run"][0] == pytest.approx(cost_per_sample(640, 100)[0] * 1e-3
                                                    * (r["n_samples"] - 1))
-    assert cost_per_sample(640) == pytest.approx((4.5, 6.3))  # assets/pipe_length.md
+    # COST_MS_PER_SAMPLE (its comment: windows of Simulation.step at the auto settings)
+    assert cost_per_sample(640, 100) == pytest.approx((0.38, 0.69))
+    assert cost_per_sample(1280, 10)[1] == pytest.approx(116.0)  # the saved plug
+    # between measured lengths: log-log, so St' = 10 at 640 lies between 8.2 and 116
+    assert 8.2 < cost_per_sample(640, 10)[1] < 116.0
     assert plan["wall_s"][0] <= plan["total_core_s"][0] <= 2 * plan["wall_s"][0] + 1e-6
+    assert plan["over_time"] == [] and not plan["time_note"]  # no time budget asked
+
+
+def test_time_budget_leaves_out_the_costliest_cells_and_says_so(tmp_path):
+    from granviz.studies.pipe_length import fit_time_budget, run_cost_s
+    plan = pipe_length_plan(tmp_path, lengths=[80, 160, 320, 640, 1280], seeds=3, hours=1.0)
+    # St' = 10's plugs: 116 ms per sample at 1280, ~31 at 640 (hours per run)
+    assert plan["over_time"] == ["st10_lz1280", "st10_lz640"]
+    assert plan["wall_s"][1] <= 3600.0
+    assert "St' = 10, Lz = 1280" in plan["time_note"] and "St' = 10, Lz = 640" in plan["time_note"]
+    rows = {r["key"]: r for r in plan["rows"]}
+    assert rows["st10_lz640"]["over_time"] and not rows["st100_lz1280"]["over_time"]
+    # dropping one cell more than needed is not done: the one kept next would fit
+    specs = pipe_length_specs(tmp_path, lengths=[80, 160, 320, 640, 1280], seeds=3)
+    kept, dropped = fit_time_budget(specs, 1.0, 2)
+    assert set(dropped) == {"st10_lz1280", "st10_lz640"}
+    assert len(kept) == len(specs) - 6
+    kept2, dropped2 = fit_time_budget(specs, 10_000.0, 2)
+    assert dropped2 == {} and len(kept2) == len(specs)
+    costliest_kept = max(run_cost_s(s)[1] for s in kept)
+    assert costliest_kept < min(d["s_per_run"] for d in dropped.values())
+    with pytest.raises(ValueError, match="hours must be a positive"):
+        fit_time_budget(specs, 0.0, 2)
 
 
 def test_plan_bad_input(tmp_path):
