@@ -1168,6 +1168,11 @@ def _lcp_direct(v, rows, pi, pj, pnx, pnz, pb, lam, tol, flags, bit):
                 wrong = (active[p] and x[p] < -xtol) or (not active[p] and w[p] < -wtol)
                 if wrong and (flip_all or p == last):
                     active[p] = not active[p]
+        if not solved and eps < REST_REG:
+            # a shrunk shift: the cluster is nearly infeasible (a ring it cannot
+            # open, worst stuck at ~3e-8 U0), and Newton on A + eps I as badly
+            # conditioned runs out of steps; the last proximal solution serves
+            break
         if not solved:
             # pivoting wanders where many rows change at once: projected
             # Newton from the last proximal solution (monotone in the objective)
