@@ -121,13 +121,13 @@ VC_MEASURED = {10.0: {80.0: (0.0998, 0.0782), 160.0: (0.0661, 0.0652)},
 #: {St': {Lz: (fastest, slowest)}} of 3 windows of `Simulation.step` (800-4000
 #: steps each, CPU time, one process beside another).  St' = 100: from t = 60
 #: (bands, no plug).  St' = 10: at Lz = 80, 160 from t = 3000 (clustered); at
-#: Lz = 320 the third window is the plug forming (t = 1860-2760: 0.48, 0.93,
-#: 8.2 ms); at Lz = 1280 the fastest is t = 60-780 and the slowest a saved plug
-#: of 800 resting pairs (t = 3779, 100 steps: 113 ms in the contacts, ~3 ms in
-#: the hydrodynamics).  Lengths between are interpolated in log-log.
+#: Lz = 320 four windows to t = 3660 as the plug forms (0.46, 0.83, 1.44, 0.97
+#: ms); at Lz = 1280 the fastest is t = 60-780 and the slowest a saved plug of
+#: 800 resting pairs (t = 3779, 100 steps).  Lengths between are interpolated
+#: in log-log.
 COST_MS_PER_SAMPLE = {
-    10.0: {80.0: (0.025, 0.033), 160.0: (0.26, 0.35), 320.0: (0.48, 8.2),
-           1280.0: (1.12, 116.0)},
+    10.0: {80.0: (0.025, 0.033), 160.0: (0.26, 0.35), 320.0: (0.46, 1.44),
+           1280.0: (1.12, 52.0)},
     100.0: {80.0: (0.023, 0.027), 160.0: (0.097, 0.106), 320.0: (0.49, 0.52),
             640.0: (0.38, 0.69), 1280.0: (0.74, 1.05)}}
 #: Transient not analysed, a/U0.

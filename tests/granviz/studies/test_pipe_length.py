@@ -106,9 +106,9 @@ def test_plan_of_the_whole_study_fits_the_budget_up_to_1280(tmp_path):
                                                    * (r["n_samples"] - 1))
     # COST_MS_PER_SAMPLE (its comment: windows of Simulation.step at the auto settings)
     assert cost_per_sample(640, 100) == pytest.approx((0.38, 0.69))
-    assert cost_per_sample(1280, 10)[1] == pytest.approx(116.0)  # the saved plug
-    # between measured lengths: log-log, so St' = 10 at 640 lies between 8.2 and 116
-    assert 8.2 < cost_per_sample(640, 10)[1] < 116.0
+    assert cost_per_sample(1280, 10)[1] == pytest.approx(52.0)  # the saved plug
+    # between measured lengths: log-log, so St' = 10 at 640 lies between 1.44 and 52
+    assert 1.44 < cost_per_sample(640, 10)[1] < 52.0
     assert plan["wall_s"][0] <= plan["total_core_s"][0] <= 2 * plan["wall_s"][0] + 1e-6
     assert plan["over_time"] == [] and not plan["time_note"]  # no time budget asked
 
@@ -116,7 +116,7 @@ def test_plan_of_the_whole_study_fits_the_budget_up_to_1280(tmp_path):
 def test_time_budget_leaves_out_the_costliest_cells_and_says_so(tmp_path):
     from granviz.studies.pipe_length import fit_time_budget, run_cost_s
     plan = pipe_length_plan(tmp_path, lengths=[80, 160, 320, 640, 1280], seeds=3, hours=1.0)
-    # St' = 10's plugs: 116 ms per sample at 1280, ~31 at 640 (hours per run)
+    # St' = 10's plugs: 52 ms per sample at 1280, ~8.7 at 640 (hours per run)
     assert plan["over_time"] == ["st10_lz1280", "st10_lz640"]
     assert plan["wall_s"][1] <= 3600.0
     assert "St' = 10, Lz = 1280" in plan["time_note"] and "St' = 10, Lz = 640" in plan["time_note"]
