@@ -118,18 +118,22 @@ VC_MEASURED = {10.0: {80.0: (0.0998, 0.0782), 160.0: (0.0661, 0.0652)},
                        320.0: (0.1066, 0.1041)}}
 #: Cost of the study's runs, ms of one process per sample of 0.3 a/U0, at the
 #: `auto` 5 % settings (sd, r_lub 5, v_t every 4 steps, dt 0.3), seed 0:
-#: {St': {Lz: (fastest, slowest)}} of 3 windows of `Simulation.step` (800-4000
-#: steps each, CPU time, one process beside another).  St' = 100: from t = 60
-#: (bands, no plug).  St' = 10: at Lz = 80, 160 from t = 3000 (clustered); at
-#: Lz = 320 four windows to t = 3660 as the plug forms (0.46, 0.83, 1.44, 0.97
-#: ms); at Lz = 1280 the fastest is t = 60-780 and the slowest a saved plug of
+#: {St': {Lz: (fastest, slowest)}} over windows of `Simulation.step` (CPU time,
+#: one process beside another).  Both St' end in a plug of resting spheres in
+#: long pipes, and the plug sets the cost: St' = 100 at Lz = 320 is 0.45-0.51
+#: ms to t = 3750, then 1.5, 3.5, 3.7 ms as it forms (t = 4500-6750); at 640
+#: 0.33-1.2 ms to t = 4050, then 3.5 and 19 ms (t = 4500, 4950); at 1280 0.74
+#: ms early and 28 ms over the first 24 500 samples of a study run (both
+#: seeds).  St' = 10: at Lz = 80, 160 from t = 3000; at 320 four windows to
+#: t = 3660 (0.46, 0.83, 1.44, 0.97 ms); at 1280 t = 60-780 and a saved plug of
 #: 800 resting pairs (t = 3779, 100 steps).  Lengths between are interpolated
-#: in log-log.
+#: in log-log; a slowest window measured while the plug still grows is a lower
+#: bound.
 COST_MS_PER_SAMPLE = {
     10.0: {80.0: (0.025, 0.033), 160.0: (0.26, 0.35), 320.0: (0.46, 1.44),
            1280.0: (1.12, 52.0)},
-    100.0: {80.0: (0.023, 0.027), 160.0: (0.097, 0.106), 320.0: (0.49, 0.52),
-            640.0: (0.38, 0.69), 1280.0: (0.74, 1.05)}}
+    100.0: {80.0: (0.023, 0.027), 160.0: (0.097, 0.106), 320.0: (0.45, 3.7),
+            640.0: (0.33, 19.0), 1280.0: (0.74, 28.0)}}
 #: Transient not analysed, a/U0.
 T_SKIP = 1500.0
 #: A kymograph bin is dense above this multiple of the row's mean (smoothed over 4 a).

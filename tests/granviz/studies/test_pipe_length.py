@@ -105,7 +105,7 @@ def test_plan_of_the_whole_study_fits_the_budget_up_to_1280(tmp_path):
     assert r["wall_s_per_run"][0] == pytest.approx(cost_per_sample(640, 100)[0] * 1e-3
                                                    * (r["n_samples"] - 1))
     # COST_MS_PER_SAMPLE (its comment: windows of Simulation.step at the auto settings)
-    assert cost_per_sample(640, 100) == pytest.approx((0.38, 0.69))
+    assert cost_per_sample(640, 100) == pytest.approx((0.33, 19.0))
     assert cost_per_sample(1280, 10)[1] == pytest.approx(52.0)  # the saved plug
     # between measured lengths: log-log, so St' = 10 at 640 lies between 1.44 and 52
     assert 1.44 < cost_per_sample(640, 10)[1] < 52.0
@@ -116,17 +116,21 @@ def test_plan_of_the_whole_study_fits_the_budget_up_to_1280(tmp_path):
 def test_time_budget_leaves_out_the_costliest_cells_and_says_so(tmp_path):
     from granviz.studies.pipe_length import fit_time_budget, run_cost_s
     plan = pipe_length_plan(tmp_path, lengths=[80, 160, 320, 640, 1280], seeds=3, hours=1.0)
-    # St' = 10's plugs: 52 ms per sample at 1280, ~8.7 at 640 (hours per run)
-    assert plan["over_time"] == ["st10_lz1280", "st10_lz640"]
+    # the plugs of long pipes (COST_MS_PER_SAMPLE): 0.7-13 h per run at 640 and 1280
+    over = ["st100_lz1280", "st100_lz640", "st10_lz1280", "st10_lz640"]
+    assert plan["over_time"] == over
     assert plan["wall_s"][1] <= 3600.0
-    assert "St' = 10, Lz = 1280" in plan["time_note"] and "St' = 10, Lz = 640" in plan["time_note"]
+    assert "St' = 10, Lz = 1280" in plan["time_note"] and "St' = 100, Lz = 640" in plan["time_note"]
     rows = {r["key"]: r for r in plan["rows"]}
-    assert rows["st10_lz640"]["over_time"] and not rows["st100_lz1280"]["over_time"]
-    # dropping one cell more than needed is not done: the one kept next would fit
+    assert rows["st10_lz640"]["over_time"] and not rows["st100_lz320"]["over_time"]
+    # the costliest cells go first, and no more than needed: with 2 h the
+    # cheapest of them (St' = 10, Lz = 640: 0.73 h per run) fits again
     specs = pipe_length_specs(tmp_path, lengths=[80, 160, 320, 640, 1280], seeds=3)
     kept, dropped = fit_time_budget(specs, 1.0, 2)
-    assert set(dropped) == {"st10_lz1280", "st10_lz640"}
-    assert len(kept) == len(specs) - 6
+    assert set(dropped) == set(over)
+    assert len(kept) == len(specs) - 12
+    _, dropped_2h = fit_time_budget(specs, 2.5, 2)
+    assert "st10_lz640" not in dropped_2h and "st10_lz1280" in dropped_2h
     kept2, dropped2 = fit_time_budget(specs, 10_000.0, 2)
     assert dropped2 == {} and len(kept2) == len(specs)
     costliest_kept = max(run_cost_s(s)[1] for s in kept)
