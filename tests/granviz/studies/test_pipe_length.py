@@ -298,3 +298,26 @@ def test_plan_command_prints_the_runs_and_runs_nothing(tmp_path, capsys):
     assert "over the file budget of 1 GB" in err and "st100_lz2560" in err
     assert len(err.strip().splitlines()) == 1
     assert not [p for p in os.listdir(out) if ".h5" in p]
+
+
+def test_plan_command_states_the_time_budget_and_can_drop_it(tmp_path, capsys):
+    out = tmp_path / "plan"
+    args = ["study", "pipe-length", "--out", str(out), "--plan", "--lengths", "80", "1280",
+            "--st", "100"]
+    assert cli.main(args) == 0
+    printed = capsys.readouterr().out
+    # 1 h on 2 workers by default: St' = 100 at 1280 (28 ms a sample, ~4 h a run) is out
+    assert "Not run, over the time budget of 1 h on 2 workers" in printed
+    assert "St' = 100, Lz = 1280" in printed
+    assert json.loads((out / "pipe_length_plan.json").read_text())["over_time"] == ["st100_lz1280"]
+    assert cli.main(args + ["--hours", "20"]) == 0
+    assert "Not run" not in capsys.readouterr().out
+    assert cli.main(args + ["--no-time-budget"]) == 0
+    assert "Not run" not in capsys.readouterr().out
+    assert json.loads((out / "pipe_length_plan.json").read_text())["over_time"] == []
+    # a budget nothing fits is refused before anything runs, in one line
+    assert cli.main(["study", "pipe-length", "--out", str(out), "--lengths", "1280", "--st",
+                     "100", "--hydro", "rpy", "--hours", "0.01", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "no run fits the time budget of 0.01 h" in err and len(err.strip().splitlines()) == 1
+    assert not [p for p in os.listdir(out) if ".h5" in p]
