@@ -963,6 +963,22 @@ def _sparse_mv(x, nb_ptr, nb, nbv, diag, eps, out):
 
 
 @njit(cache=True)
+def _newton_point(x, free, idx, d, k, a, nb_ptr, nb, nbv, diag, eps, q, mx, out):
+    """out = x + a d on the free rows (``idx[:k]``), projected onto >= 0, the held rows
+    (x <= 1e-12) at 0; returns the objective 1/2 out.M out + q.out (mx: work)."""
+    for p in range(x.shape[0]):
+        out[p] = x[p] if free[p] else 0.0
+    for a_ in range(k):
+        p = idx[a_]
+        out[p] = max(0.0, x[p] + a * d[a_])
+    _sparse_mv(out, nb_ptr, nb, nbv, diag, eps, mx)
+    f = 0.0
+    for p in range(x.shape[0]):
+        f += out[p] * (0.5 * mx[p] + q[p])
+    return f
+
+
+@njit(cache=True)
 def _lcp_newton(q, x, nb_ptr, nb, nbv, diag, eps, tol, accept, sub, idx, pos, env, rhs, free):
     """Projected Newton on min 1/2 x.M x + q.x, x >= 0 (M = A + eps I), in place.
 
@@ -1018,16 +1034,9 @@ def _lcp_newton(q, x, nb_ptr, nb, nbv, diag, eps, tol, accept, sub, idx, pos, en
         a = 1.0
         f1 = f0
         for _ls in range(50):
-            for p in range(mc):
-                xn[p] = 0.0 if not free[p] else x[p]  # held rows (x <= 1e-12) go to 0
-            for a_ in range(k):
-                p = idx[a_]
-                xn[p] = max(0.0, x[p] + a * rhs[a_])
-            _sparse_mv(xn, nb_ptr, nb, nbv, diag, eps, mx)
-            f1 = 0.0
+            f1 = _newton_point(x, free, idx, rhs, k, a, nb_ptr, nb, nbv, diag, eps, q, mx, xn)
             dec = 0.0
             for p in range(mc):
-                f1 += xn[p] * (0.5 * mx[p] + q[p])
                 dec += g[p] * (xn[p] - x[p])
             if f1 <= f0 + 1e-4 * dec:
                 break
@@ -1041,15 +1050,8 @@ def _lcp_newton(q, x, nb_ptr, nb, nbv, diag, eps, tol, accept, sub, idx, pos, en
                 d = rhs[a_]
                 if d < 0.0:
                     amax = min(amax, x[idx[a_]] / -d)
-            for p in range(mc):
-                w_[p] = 0.0 if not free[p] else x[p]
-            for a_ in range(k):
-                p = idx[a_]
-                w_[p] = max(0.0, x[p] + amax * rhs[a_])
-            _sparse_mv(w_, nb_ptr, nb, nbv, diag, eps, mx)
-            fr = 0.0
-            for p in range(mc):
-                fr += w_[p] * (0.5 * mx[p] + q[p])
+            fr = _newton_point(x, free, idx, rhs, k, amax, nb_ptr, nb, nbv, diag, eps, q, mx,
+                               w_)
             if fr < f1:
                 for p in range(mc):
                     xn[p] = w_[p]
@@ -1225,6 +1227,17 @@ def _lcp_direct(v, rows, pi, pj, pnx, pnz, pb, lam, tol, flags, bit):
     return ok
 
 
+@njit(cache=True, inline="always")
+def _holds(rows, pi, pj, sa, sb):
+    """Whether a cluster's rows touch sphere ``sa`` or ``sb`` (every cluster when sa < 0)."""
+    if sa < 0:
+        return True
+    for c in rows:
+        if pi[c] == sa or pi[c] == sb or pj[c] == sa or pj[c] == sb:
+            return True
+    return False
+
+
 @njit(cache=True)
 def _project_rest(v, pi, pj, pnx, pnz, pb, m, first, order, flags, bit, sa, sb):
     """Hold every resting cluster's contacts on v (:func:`_lcp_pgs`, then
@@ -1246,15 +1259,12 @@ def _project_rest(v, pi, pj, pnx, pnz, pb, m, first, order, flags, bit, sa, sb):
     worst = 0.0
     for k in range(first.shape[0] - 1):
         rows = order[first[k]:first[k + 1]]
+        if not _holds(rows, pi, pj, sa, sb):
+            continue
         known_hard = False
-        mine = sa < 0
         for c in rows:
             if ((flags[c] >> REST_HARD) & 1) == 1:
                 known_hard = True
-            if pi[c] == sa or pi[c] == sb or pj[c] == sa or pj[c] == sb:
-                mine = True
-        if not mine:
-            continue
         if known_hard or not _lcp_pgs(v, rows, pi, pj, pnx, pnz, pb, lam, REST_TOL,
                                       REST_SWEEPS):
             direct += 1
@@ -1273,9 +1283,8 @@ def _project_rest(v, pi, pj, pnx, pnz, pb, m, first, order, flags, bit, sa, sb):
 
 
 @njit(cache=True)
-def _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz, dt, rmark, rcount, on_vt,
-                  sa=-1, sb=-1):
-    """Resting constraints on v and (``on_vt``) on vtc = vt; marks every resting pair.
+def _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz, dt, rmark, rcount, sa=-1, sb=-1):
+    """Resting constraints on v and on vtc = vt; marks every resting pair.
 
     Every resting pair's normal relative velocity u is kept >= b
     (:func:`_rest_rows`) by the exact projection of each resting cluster
@@ -1289,8 +1298,8 @@ def _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz, dt, rmark, rcount,
     projection leaves (the largest violation is returned) shows at the end
     of the step as overlap, which is measured and repaired like any other.
 
-    ``sa``, ``sb``: as in :func:`_project_rest`, on v and (``on_vt``) on
-    vtc, which is reset to vt on those clusters' spheres only (a new
+    ``sa``, ``sb``: as in :func:`_project_rest`, on v and on vtc, which
+    is reset to vt on those clusters' spheres only (a new
     resting pair changes its own cluster, whose projection the other
     clusters do not see); the flags of :func:`_project_rest` are column 2
     of ``rest`` (bit 0 for v, bit 1 for v_t).
@@ -1303,27 +1312,22 @@ def _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz, dt, rmark, rcount,
     flags = rest[:n_rest, 2]
     removed, worst, _ = _project_rest(v, pi, pj, pnx, pnz, pb, n_rest, first, order, flags, 0,
                                       sa, sb)
-    if on_vt:
-        if sa < 0:
-            for i in range(vt.shape[0]):
-                vtc[i, 0] = vt[i, 0]
-                vtc[i, 1] = vt[i, 1]
-        else:
-            for k in range(first.shape[0] - 1):
-                rows = order[first[k]:first[k + 1]]
-                mine = False
+    if sa < 0:
+        for i in range(vt.shape[0]):
+            vtc[i, 0] = vt[i, 0]
+            vtc[i, 1] = vt[i, 1]
+    else:
+        for k in range(first.shape[0] - 1):
+            rows = order[first[k]:first[k + 1]]
+            if _holds(rows, pi, pj, sa, sb):
                 for c in rows:
-                    if pi[c] == sa or pi[c] == sb or pj[c] == sa or pj[c] == sb:
-                        mine = True
-                if mine:
-                    for c in rows:
-                        for s in (pi[c], pj[c]):
-                            if s >= 0:
-                                vtc[s, 0] = vt[s, 0]
-                                vtc[s, 1] = vt[s, 1]
-        _, worst_t, _ = _project_rest(vtc, pi, pj, pnx, pnz, pb, n_rest, first, order, flags,
-                                      1, sa, sb)
-        worst = max(worst, worst_t)
+                    for s in (pi[c], pj[c]):
+                        if s >= 0:
+                            vtc[s, 0] = vt[s, 0]
+                            vtc[s, 1] = vt[s, 1]
+    _, worst_t, _ = _project_rest(vtc, pi, pj, pnx, pnz, pb, n_rest, first, order, flags, 1,
+                                  sa, sb)
+    worst = max(worst, worst_t)
     rcount[:] = 0
     for c in range(n_rest):
         i = pi[c]
@@ -1511,7 +1515,7 @@ def advance_contacts(xz, v, vt, wall, lx, lz, st, dt, max_events, check, rest_sp
         n_rest = _prune_rest(xz, wall, rest, n_rest, lx, lz)
         if n_rest > 0:
             stats[1] += _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz, dt, rmark,
-                                      rcount, True)[0]
+                                      rcount)[0]
     else:
         n_rest = 0
     hist = np.full((n, REST_HISTORY), -1, np.int64)  # -1 is no partner's code
@@ -1543,7 +1547,7 @@ def advance_contacts(xz, v, vt, wall, lx, lz, st, dt, max_events, check, rest_sp
                 n_rest += 1
                 stats[2] += 1
                 stats[1] += _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz, dt,
-                                          rmark, rcount, True, i, j)[0]
+                                          rmark, rcount, i, j)[0]
             else:
                 _resolve_e(xz, v, wall, i, j, lx, lz, e)
                 if _rests(rmark, rcount, i) or (j >= 0 and _rests(rmark, rcount, j)):
@@ -1551,7 +1555,7 @@ def advance_contacts(xz, v, vt, wall, lx, lz, st, dt, max_events, check, rest_sp
                     # drive it into its resting partners either; v_t is held
                     # on the same rows, so the relaxation keeps them
                     stats[1] += _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz,
-                                              dt, rmark, rcount, True, i, j)[0]
+                                              dt, rmark, rcount, i, j)[0]
         elif elastic:
             _resolve(xz, v, wall, i, j, lx, lz, st, wet, -1.0)
         else:

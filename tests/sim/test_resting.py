@@ -371,10 +371,10 @@ def test_an_event_in_one_cluster_reprojects_that_cluster_alone_on_v_and_vt():
     rmark = np.empty((n, REST_MARKS), np.int64)
     rcount = np.zeros(n, np.int64)
     args = (NO_WALL, rest, m, 6.0, 80.0, 0.1, rmark, rcount)
-    _hold_resting(xz, v, vt, vtc, *args, True)
+    _hold_resting(xz, v, vt, vtc, *args)
     v[2] += [0.3, -0.7]  # an impulse on sphere 2 (first packing)
     v_before, vtc_before = v.copy(), vtc.copy()
-    _, worst = _hold_resting(xz, v, vt, vtc, *args, True, 2, -1)
+    _, worst = _hold_resting(xz, v, vt, vtc, *args, 2, -1)
     assert worst <= 1e-10
     assert np.array_equal(v[na:], v_before[na:]) and np.array_equal(vtc[na:], vtc_before[na:])
     assert not np.allclose(v[:na], v_before[:na])
@@ -382,6 +382,6 @@ def test_an_event_in_one_cluster_reprojects_that_cluster_alone_on_v_and_vt():
     v_full, vtc_full = v_before.copy(), vt.copy()
     rest_full = rest.copy()
     _hold_resting(xz, v_full, vt, vtc_full, NO_WALL, rest_full, m, 6.0, 80.0, 0.1, rmark,
-                  rcount, True)
+                  rcount)
     assert np.max(np.abs(vtc[:na] - vtc_full[:na])) < 1e-9
     assert np.max(np.abs(v[:na] - v_full[:na])) < 1e-9
