@@ -24,10 +24,17 @@ def readout(dash, cls):
 
 
 def pump(dash, until, timeout=30.0, what="condition"):
+    """Call ``dash.update()`` until ``until()`` holds, then once more.
+
+    A predicate that reads ``dash.session.buffer`` can see a snapshot the
+    simulation thread published after that ``update()`` ran; the last call
+    shows at least that snapshot, so readouts asserted next belong to it.
+    """
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:
         dash.update()
         if until():
+            dash.update()
             return
         time.sleep(0.02)
     raise AssertionError(f"timed out waiting for {what}")
