@@ -110,12 +110,14 @@ KYMO_BIN = 1.0
 DEFAULT_LENGTHS = (80.0, 160.0, 320.0, 640.0, 1280.0)
 DEFAULT_ST = (10.0, 100.0)
 #: V_c measured by this study, U0: {St': {Lz: (mean over seeds, slowest seed)}}
-#: (assets/pipe_length.json, `auto` fidelity at 5 %: sd r_lub 5, v_t every 4
-#: steps, dt 0.3; 3 seeds, 2 at St' = 10 and Lz = 160).  V_c falls with Lz as the
-#: bands coarsen (bands per 80 a, St' = 100: 1.95, 0.85, 0.64 at Lz = 80, 160, 320).
-VC_MEASURED = {10.0: {80.0: (0.0998, 0.0782), 160.0: (0.0661, 0.0652)},
-               100.0: {80.0: (0.2383, 0.2036), 160.0: (0.1374, 0.1362),
-                       320.0: (0.1066, 0.1041)}}
+#: (assets/pipe_length.json, the run on the current resting solver and pipe
+#: path; `auto` fidelity at 5 %: sd r_lub 5, v_t every 4 steps, dt 0.3; 3
+#: seeds).  At St' = 100 V_c falls with Lz as the bands coarsen; at St' = 10
+#: the plugs keep it at 0.097-0.103 from Lz = 80 to 320.
+VC_MEASURED = {10.0: {80.0: (0.0972, 0.0857), 160.0: (0.1023, 0.1004),
+                      320.0: (0.1033, 0.1028)},
+               100.0: {80.0: (0.2105, 0.1985), 160.0: (0.1412, 0.1326),
+                       320.0: (0.1013, 0.1008)}}
 #: Cost of the study's runs, ms of one process per sample of 0.3 a/U0, at the
 #: `auto` 5 % settings (sd, r_lub 5, v_t every 4 steps, dt 0.3), seed 0:
 #: {St': {Lz: (fastest, slowest)}} over windows of `Simulation.step` (CPU time,
@@ -197,17 +199,17 @@ def planned_vc(lz, st):
 
     The slowest seed of :data:`VC_MEASURED` at the longest measured length
     ``L_m <= lz`` (the shortest measured one for a shorter pipe), times
-    ``(lz / L_m) ** -b`` with ``b`` the steepest slope of log V_c (seed mean)
-    against log Lz between consecutive measured lengths at this St'
-    (St' = 10: 0.59, from 80 to 160; St' = 100: 0.79, from 80 to 160, and
-    0.37 from 160 to 320).  A St' not measured takes the smaller of the
+    ``(lz / L_m) ** -b`` with ``b`` the steepest decline of log V_c (seed
+    mean) against log Lz between consecutive measured lengths at this St'
+    (St' = 100: 0.58 from 80 to 160, 0.48 from 160 to 320), and ``b = 0``
+    where V_c does not decline (St' = 10: it rises by 0.07 and 0.02; a rise
+    is not extrapolated).  A St' not measured takes the smaller of the
     measured St' values' plans.
 
     Conservative by construction (the slowest seed, the steepest decline);
-    runs that did not finish measure more: St' = 100 at Lz = 640 0.100 and
-    0.103 (2 seeds, to t = 8834 and 10500 a/U0) against 0.060 planned,
-    St' = 10 at Lz = 320 0.068 (one seed, to t = 8315, jammed from 7674)
-    against 0.043.
+    the one longer run measured before (St' = 100, Lz = 640, 2 seeds that
+    did not finish, to t = 8834 and 10500 a/U0) gave 0.100 and 0.103
+    against 0.068 planned.
 
     Returns
     -------
@@ -225,9 +227,9 @@ def planned_vc(lz, st):
     lengths = sorted(table)
     slopes = [math.log(table[a][0] / table[b][0]) / math.log(b / a)
               for a, b in itertools.pairwise(lengths)]
-    b = max(slopes) if slopes else max(
+    b = max(0.0, max(slopes) if slopes else max(
         math.log(t[a][0] / t[c][0]) / math.log(c / a)
-        for t in VC_MEASURED.values() for a, c in itertools.pairwise(sorted(t)))
+        for t in VC_MEASURED.values() for a, c in itertools.pairwise(sorted(t))))
     below = [L for L in lengths if L <= lz + 1e-9]
     lm = below[-1] if below else lengths[0]
     v_slow = table[lm][1]

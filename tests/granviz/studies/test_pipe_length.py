@@ -52,14 +52,18 @@ def test_plan_slabs_bins_stride_and_record(tmp_path):
     assert s.grid.compact_slabs and s.storage.slab_dtype == "uint8"
     assert s.storage.fits and s.storage.projected_bytes <= 1e9
     assert s.grid.budget_bytes == 1e9 and s.grid.position_every == 15.0
-    # the kymograph at every sample would not fit: every 2nd sample does
-    assert s.grid.kymograph_every == pytest.approx(0.6)
+    # 25 920 a/U0 of record (4 x 640 / 0.1028, the planned V_c): the kymograph
+    # fits at every sample
+    assert s.grid.kymograph_every is None
     # the paper's cell keeps every row, frames every 15 a/U0 (the reproduce runs')
     s80 = by[(10.0, 80.0, 0)]
     assert s80.grid.kymograph_every is None and s80.grid.position_every == 15.0
     # f0 <= f_c / 4 with the planned V_c: T_rec >= 4 Lz / V_c
     rec = s.t_end - s.t_skip
-    assert rec >= 4 * 640 / s.vc_planned and rec < 1.01 * 4 * 640 / s.vc_planned
+    assert rec >= 4 * 640 / s.vc_planned
+    # 4 x 640 / 0.1028 / 0.3 = 83 009.9 samples: the next even 5-smooth number is
+    # 86 400 = 2^7 3^3 5^2 (+4.1 %; 82 944 is below)
+    assert round(rec / 0.3) == 86400 == fft_size(83010)
     assert fft_size(round(rec / 0.3)) == round(rec / 0.3)  # even, no prime factor > 5
     # 4 x 640 / 0.211 / 0.3 = 40442.3 samples: the next even 5-smooth number, 40500
     assert record_time(640, 100.0, vc_guess={100.0: 0.211}) == pytest.approx(40500 * 0.3)
@@ -69,20 +73,22 @@ def test_plan_slabs_bins_stride_and_record(tmp_path):
 
 
 def test_planned_vc_follows_the_measured_coarsening_conservatively():
-    # measured (assets/pipe_length.json): St' = 10 seeds at Lz = 80: 0.106, 0.115,
-    # 0.0782 (mean 0.0998); at 160: 0.0652, 0.0669 (mean 0.0661); St' = 100 at 320:
-    # slowest 0.1041, means 0.2383, 0.1374, 0.1066 at 80, 160, 320
-    assert planned_vc(80, 10)[0] == 0.0782 and planned_vc(40, 10)[0] == 0.0782
-    assert planned_vc(160, 10)[0] == 0.0652
-    b10 = math.log(0.0998 / 0.0661) / math.log(2.0)  # the one measured slope, 0.59
-    assert planned_vc(640, 10)[0] == pytest.approx(0.0652 * 4.0 ** -b10, rel=1e-12)
-    b100 = math.log(0.2383 / 0.1374) / math.log(2.0)  # the steeper of 0.79 and 0.37
-    assert planned_vc(1280, 100)[0] == pytest.approx(0.1041 * 4.0 ** -b100, rel=1e-12)
-    assert "x (Lz / 320)^-0.79" in planned_vc(1280, 100)[1]
+    # measured (assets/pipe_length.json, 3 seeds): St' = 10 means 0.0972, 0.1023,
+    # 0.1033 at Lz = 80, 160, 320, slowest seeds 0.0857, 0.1004, 0.1028; St' = 100
+    # means 0.2105, 0.1412, 0.1013, slowest at 320 0.1008
+    assert planned_vc(80, 10)[0] == 0.0857 and planned_vc(40, 10)[0] == 0.0857
+    assert planned_vc(160, 10)[0] == 0.1004
+    # St' = 10's V_c rises with Lz (plugs): the rise is not extrapolated
+    assert planned_vc(640, 10)[0] == 0.1028 and planned_vc(1280, 10)[0] == 0.1028
+    assert "x (Lz / 320)^-0.00" in planned_vc(1280, 10)[1]
+    b100 = math.log(0.2105 / 0.1412) / math.log(2.0)  # the steeper of 0.58 and 0.48
+    assert planned_vc(1280, 100)[0] == pytest.approx(0.1008 * 4.0 ** -b100, rel=1e-12)
+    assert "x (Lz / 320)^-0.58" in planned_vc(1280, 100)[1]
     # an St' not measured takes the smaller plan
     assert planned_vc(320, 30)[0] == min(planned_vc(320, 10)[0], planned_vc(320, 100)[0])
-    # conservative: below every measured seed mean, and falling with Lz
-    for st, lz, mean in ((10, 80, 0.0998), (10, 160, 0.0661), (100, 320, 0.1066)):
+    # conservative: below every measured seed mean, and falling with Lz at St' = 100
+    for st, lz, mean in ((10, 80, 0.0972), (10, 160, 0.1023), (10, 320, 0.1033),
+                         (100, 320, 0.1013)):
         assert planned_vc(lz, st)[0] < mean
     v = [planned_vc(lz, 100)[0] for lz in (80, 160, 320, 640, 1280)]
     assert all(a > b for a, b in itertools.pairwise(v))
@@ -95,11 +101,14 @@ def test_plan_of_the_whole_study_fits_the_budget_up_to_1280(tmp_path):
     for (st, lz), r in rows.items():
         # f0 <= f_c / 4 for the planned V_c
         assert r["f_c_over_f0_planned"] >= 4.0 - 1e-9
-        assert r["fits"] == (lz < 2560)
+        # St' = 10 at 2560 fits by a hair (998 MB), St' = 100's longer record does not
+        assert r["fits"] == (lz < 2560 or st == 10.0)
         if r["fits"]:
             assert r["projected_bytes"] <= 1e9 and r["slab_dtype"] in ("uint8", "uint16")
-    assert rows[(10.0, 1280.0)]["kymograph_every"] > 1
-    assert sorted(plan["refused"]) == ["st100_lz2560", "st10_lz2560"]
+    # a kymograph row at every 3rd sample keeps St' = 10 at 1280 under 1 GB
+    assert rows[(10.0, 1280.0)]["kymograph_every"] == 3
+    assert rows[(10.0, 2560.0)]["projected_bytes"] > 0.99e9
+    assert sorted(plan["refused"]) == ["st100_lz2560"]
     # the wall time is the measured cost per sample times the samples
     r = rows[(100.0, 640.0)]
     assert r["wall_s_per_run"][0] == pytest.approx(cost_per_sample(640, 100)[0] * 1e-3
@@ -116,21 +125,22 @@ def test_plan_of_the_whole_study_fits_the_budget_up_to_1280(tmp_path):
 def test_time_budget_leaves_out_the_costliest_cells_and_says_so(tmp_path):
     from granviz.studies.pipe_length import fit_time_budget, run_cost_s
     plan = pipe_length_plan(tmp_path, lengths=[80, 160, 320, 640, 1280], seeds=3, hours=1.0)
-    # the plugs of long pipes (COST_MS_PER_SAMPLE): 0.7-13 h per run at 640 and 1280
-    over = ["st100_lz1280", "st100_lz640", "st10_lz1280", "st10_lz640"]
+    # the plugs of long pipes (COST_MS_PER_SAMPLE): 0.7-3 h per run at St' = 100,
+    # Lz = 640 and at 1280; St' = 10 at 640 (0.22 h per run) fits
+    over = ["st100_lz1280", "st100_lz640", "st10_lz1280"]
     assert plan["over_time"] == over
     assert plan["wall_s"][1] <= 3600.0
     assert "St' = 10, Lz = 1280" in plan["time_note"] and "St' = 100, Lz = 640" in plan["time_note"]
     rows = {r["key"]: r for r in plan["rows"]}
-    assert rows["st10_lz640"]["over_time"] and not rows["st100_lz320"]["over_time"]
-    # the costliest cells go first, and no more than needed: with 2 h the
-    # cheapest of them (St' = 10, Lz = 640: 0.73 h per run) fits again
+    assert rows["st100_lz640"]["over_time"] and not rows["st10_lz640"]["over_time"]
+    # the costliest cells go first, and no more than needed: with 1.5 h the
+    # cheapest of them (St' = 100, Lz = 640: 0.70 h per run) fits again
     specs = pipe_length_specs(tmp_path, lengths=[80, 160, 320, 640, 1280], seeds=3)
     kept, dropped = fit_time_budget(specs, 1.0, 2)
     assert set(dropped) == set(over)
-    assert len(kept) == len(specs) - 12
-    _, dropped_2h = fit_time_budget(specs, 2.5, 2)
-    assert "st10_lz640" not in dropped_2h and "st10_lz1280" in dropped_2h
+    assert len(kept) == len(specs) - 9
+    _, dropped_15h = fit_time_budget(specs, 1.5, 2)
+    assert "st100_lz640" not in dropped_15h and "st10_lz1280" in dropped_15h
     kept2, dropped2 = fit_time_budget(specs, 10_000.0, 2)
     assert dropped2 == {} and len(kept2) == len(specs)
     costliest_kept = max(run_cost_s(s)[1] for s in kept)
