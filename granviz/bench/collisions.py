@@ -25,17 +25,29 @@ import numpy as np
 WINDOW = 300.0
 
 
-def rows(quick=False, rest_speed=None):
-    """(name, SimParams, t_end) of the benchmark rows (``rest_speed``: SimParams' own if None)."""
+def rows(quick=False, rest_speed=None, seeds=1):
+    """(name, SimParams, t_end) of the benchmark rows.
+
+    ``rest_speed``: SimParams' own if None. ``seeds``: the three dense-cluster
+    rows are run for seeds 0 ... seeds - 1 (their slowest window is one
+    sample of a chaotic trajectory: where and when a plug forms changes from
+    seed to seed), named "... seed k" when there is more than one; runs
+    (a)-(e) keep seed 0.
+    """
     from sim import SimParams
 
+    seeds = int(seeds)
+    if seeds < 1:
+        raise ValueError(f"seeds must be >= 1, got {seeds}")
     scale = 0.25 if quick else 1.0
-    out = [
-        ("St'=10 N=60 6x2x80 dt0.1", SimParams(st=10.0, n=60, dt=0.1, seed=0), 3300.0),
-        ("St'=1 N=60 6x2x80 dt0.1", SimParams(st=1.0, n=60, dt=0.1, seed=0), 1500.0),
-        ("St'=10 N=120 6x2x320 dt0.3",
-         SimParams(st=10.0, n=120, box=(6.0, 2.0, 320.0), dt=0.3, seed=0), 5400.0),
+    dense = [
+        ("St'=10 N=60 6x2x80 dt0.1", dict(st=10.0, n=60, dt=0.1), 3300.0),
+        ("St'=1 N=60 6x2x80 dt0.1", dict(st=1.0, n=60, dt=0.1), 1500.0),
+        ("St'=10 N=120 6x2x320 dt0.3", dict(st=10.0, n=120, box=(6.0, 2.0, 320.0), dt=0.3),
+         5400.0),
     ]
+    out = [(name + (f" seed {k}" if seeds > 1 else ""), SimParams(**kw, seed=k), t)
+           for name, kw, t in dense for k in range(seeds)]
     for label in "abcde":
         out.append((f"run ({label})", SimParams.preset(label, seed=0), 3000.0))
     if rest_speed is not None:
@@ -112,10 +124,10 @@ def event_search_scaling(ns=(480, 960, 1920, 3840), repeats=5):
     return out
 
 
-def run(out=None, quick=False, log=print, rest_speed=None):
-    """Time every row, print the table, write JSON to ``out`` (if given)."""
-    res = {"window": WINDOW, "rows": []}
-    for name, p, t_end in rows(quick, rest_speed):
+def run(out=None, quick=False, log=print, rest_speed=None, seeds=1):
+    """Time every row (:func:`rows`), print the table, write JSON to ``out`` (if given)."""
+    res = {"window": WINDOW, "seeds": int(seeds), "rows": []}
+    for name, p, t_end in rows(quick, rest_speed, seeds):
         log(f"{name}: to t = {t_end:g} ...")
         r = time_row(p, t_end)
         r.update({"name": name, "params": p.to_dict()})
@@ -133,6 +145,14 @@ def run(out=None, quick=False, log=print, rest_speed=None):
               f"{r['ratio']:6.2f} {r['ratio_cpu']:6.2f} {r['collisions_per_t']:8.1f} "
               f"{r['max_collisions_per_t']:8.1f} {r['rests_per_t']:7.2f} {r['cap_hits']:5d} "
               f"{r['min_gap']:9.1e}")
+    if seeds > 1:
+        groups = {}
+        for r in res["rows"]:
+            if " seed " in r["name"]:
+                groups.setdefault(r["name"].rsplit(" seed ", 1)[0], []).append(r["ratio_cpu"])
+        print(f"ratio (cpu) over seeds 0-{seeds - 1}: " + "; ".join(
+            f"{g}: median {np.median(v):.2f}, range {min(v):.2f}-{max(v):.2f}"
+            for g, v in groups.items()))
     print("event search (one call), 6 x 2 x (8 N / 3), St' = 10, t_max 0.1:")
     for e in res["event_search"]:
         print(f"  N = {e['n']:5d}: cell list {e['cells_us']:9.1f} us, all pairs "

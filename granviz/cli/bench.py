@@ -40,6 +40,8 @@ def add_arguments(p):
     p.add_argument("--quick", action="store_true", help="fewer repeats and shorter runs")
     p.add_argument("--rest-speed", type=float, default=None,
                    help="bench collisions: resting threshold of the rows (default SimParams')")
+    p.add_argument("--seeds", type=int, default=1,
+                   help="bench collisions: seeds of the dense-cluster rows (default 1)")
 
 
 def _core(args):
@@ -109,9 +111,14 @@ def main(args):
         from granviz.bench.pipe import main_pipe
         return main_pipe(args)
     if what == "collisions":  # granviz.bench.collisions: prints the table, writes JSON
-        from granviz.bench.collisions import run
+        from granviz.bench.collisions import rows, run
+        try:  # bad --seeds or --rest-speed: one line, before anything runs
+            rows(args.quick, args.rest_speed, args.seeds)
+        except ValueError as exc:
+            raise CommandError(str(exc)) from None
         run(args.out or "assets/bench/collisions.json", quick=args.quick,
-            log=lambda *a: print(*a, file=sys.stderr, flush=True), rest_speed=args.rest_speed)
+            log=lambda *a: print(*a, file=sys.stderr, flush=True), rest_speed=args.rest_speed,
+            seeds=args.seeds)
         return 0
     if not args.out:
         raise CommandError("'granviz bench charts' needs --out DIR")
