@@ -261,7 +261,7 @@ def knee_scaling(lz, log10_f_k, log10_f_k_err):
             "chi2_dof": chi2_dof, "n": int(x.size), "lz": [float(v) for v in 10.0 ** x]}
 
 
-def knee_verdict(lz, log10_f_k, log10_f_k_err, n_long=3, z=2.0):
+def knee_verdict(lz, log10_f_k, log10_f_k_err, n_long=3, z=2.0, x_name="Lz"):
     """Does the knee move as 1/Lz or settle at an Lz-independent value?
 
     Rules (``s`` the slope of :func:`knee_scaling`, ``sigma`` its error):
@@ -285,6 +285,9 @@ def knee_verdict(lz, log10_f_k, log10_f_k_err, n_long=3, z=2.0):
         Longest lengths for the "settled" test (>= 2).
     z : float
         Standard errors that count as consistent.
+    x_name : str
+        What ``lz`` is, for the reason: the pipe length, or another length or
+        time that the period sets (e.g. the return time Lz / V_c, a/U0).
 
     Returns
     -------
@@ -323,7 +326,7 @@ def knee_verdict(lz, log10_f_k, log10_f_k_err, n_long=3, z=2.0):
     sl, sel = longfit["slope"], longfit["slope_err"]
     if abs(s + 1) <= z * se and abs(s) > z * se and abs(sl) > z * sel:
         out["verdict"] = "periodicity"
-        out["reason"] = (f"slope {s:.2f} +- {se:.2f} over Lz {lz[0]:g}-{lz[-1]:g} is -1 within "
+        out["reason"] = (f"slope {s:.2f} +- {se:.2f} over {x_name} {lz[0]:.4g}-{lz[-1]:.4g} is -1 within "
                          f"{z:g} errors and not 0; over the longest {k}: {sl:.2f} +- {sel:.2f}")
     elif abs(sl) <= z * sel and abs(sl + 1) > z * sel:
         ee = np.where(np.isfinite(e[-k:]) & (e[-k:] > 0), e[-k:], np.nan)
@@ -335,7 +338,7 @@ def knee_verdict(lz, log10_f_k, log10_f_k_err, n_long=3, z=2.0):
             m = float(y[-k:].mean())
             me = float(np.std(y[-k:], ddof=1) / math.sqrt(k))
         out.update(verdict="intrinsic", settled_log10_f_k=m, settled_log10_f_k_err=me)
-        out["reason"] = (f"slope over the longest {k} lengths ({lz[-k]:g}-{lz[-1]:g}) is "
+        out["reason"] = (f"slope over the longest {k} lengths ({x_name} {lz[-k]:.4g}-{lz[-1]:.4g}) is "
                          f"{sl:.2f} +- {sel:.2f}: 0 within {z:g} errors and not -1")
     else:
         out["reason"] = (f"slope {s:.2f} +- {se:.2f} (all), {sl:.2f} +- {sel:.2f} (longest {k}): "

@@ -53,9 +53,18 @@ and per 80 a of pipe (comparable across Lz).
 
 Over seeds.  Every quantity of a (St', Lz) cell is the mean and standard
 error over seeds (:func:`granviz.paper.table2.seed_stat`); the knee's error
-is the standard error of log10 f_k over seeds (not a bootstrap).  The
-verdict per St' is :func:`granviz.analysis.knee.knee_verdict` on the knees
-in U0/a against Lz.
+is the standard error of log10 f_k over seeds (not a bootstrap).
+
+Verdict.  A knee that the period sets sits at the return frequency
+V_c / Lz of the pattern, and V_c itself changes with Lz where the clusters
+coarsen (St' = 100: 0.21 U0 at Lz = 80, 0.10 at 640).  So the verdict per
+St' is :func:`granviz.analysis.knee.knee_verdict` on the knees in U0/a
+against the return time T_r = Lz / V_c (cell means): slope -1 is the
+period, slope 0 over the longest lengths an intrinsic scale.  Where V_c
+does not change with Lz this is the test against Lz itself, which is kept
+beside it (``verdicts[st]["against_lz"]``).  The markdown lists every
+seed's f_k Lz / V_c: a knee fitted at a harmonic of the return frequency
+(2 for two evenly spaced plugs) shows there.
 """
 
 from __future__ import annotations
@@ -128,14 +137,19 @@ VC_MEASURED = {10.0: {80.0: (0.0972, 0.0857), 160.0: (0.1023, 0.1004),
 #: ms early and 28 ms over the first 24 500 samples of a study run (both
 #: seeds).  St' = 10: at Lz = 80, 160 from t = 3000; at 320 four windows to
 #: t = 3660 (0.46, 0.83, 1.44, 0.97 ms); at 1280 t = 60-780 and a saved plug of
-#: 800 resting pairs (t = 3779, 100 steps).  Lengths between are interpolated
-#: in log-log; a slowest window measured while the plug still grows is a lower
-#: bound.
+#: 800 resting pairs (t = 3779, 100 steps).  At Lz = 640 the entries are whole
+#: study runs instead (wall seconds over samples, two workers side by side, the
+#: cheaper and the costlier of seeds 1 and 2; seed 0 was resumed): St' = 10
+#: 392 and 436 s for 91 401 samples, St' = 100 477 and 1081 s for 133 001; the
+#: windows measured there before (St' = 100: 19 ms at t = 4950, with 890
+#: overlap repairs) were on an older resting solver.  Lengths between are
+#: interpolated in log-log; a slowest window measured while the plug still
+#: grows is a lower bound.
 COST_MS_PER_SAMPLE = {
     10.0: {80.0: (0.025, 0.033), 160.0: (0.26, 0.35), 320.0: (0.46, 1.44),
-           1280.0: (1.12, 52.0)},
+           640.0: (4.29, 4.77), 1280.0: (1.12, 52.0)},
     100.0: {80.0: (0.023, 0.027), 160.0: (0.097, 0.106), 320.0: (0.45, 3.7),
-            640.0: (0.33, 19.0), 1280.0: (0.74, 28.0)}}
+            640.0: (3.59, 8.12), 1280.0: (0.74, 28.0)}}
 #: Transient not analysed, a/U0.
 T_SKIP = 1500.0
 #: A kymograph bin is dense above this multiple of the row's mean (smoothed over 4 a).
@@ -708,15 +722,32 @@ def summarize_pipe_length(runs, z=2.0):
             # move as 1/Lz by construction and must not enter the verdict
             c["knee_resolved"] = c["knees_at_edge"] * 2 <= c["n_seeds"]
         lz = [c["lz"] for c in cs]
+        vc = [c["V_c"]["mean"] for c in cs]
         y = [c["log10_knee"]["mean"] if c["knee_resolved"] else math.nan for c in cs]
         e = [c["log10_knee"]["err"] for c in cs]
         y = [math.nan if v is None else v for v in y]
         e = [math.nan if v is None else v for v in e]
-        v = knee_verdict(lz, y, e, z=z)
-        v.update(lz=lz, log10_knee=y, log10_knee_err=e)
+        # the return time Lz / V_c; a cell without a V_c gives no point
+        t_ret = [L / u if u is not None and math.isfinite(u) and u > 0 else math.nan
+                 for L, u in zip(lz, vc)]
+        ok = [math.isfinite(t) for t in t_ret]
+        v = knee_verdict([t for t, k in zip(t_ret, ok) if k],
+                         [a for a, k in zip(y, ok) if k], [b for b, k in zip(e, ok) if k], z=z,
+                         x_name="Lz / V_c (a/U0)")
+        v.update(lz=lz, log10_knee=y, log10_knee_err=e, return_time=t_ret,
+                 against_lz=knee_verdict(lz, y, e, z=z),
+                 knee_scaled_by_seed={f"{c['lz']:g}": [
+                     10 ** r["log10_knee"] * r["lz"] / r["V_c"] for r in runs
+                     if float(r["st"]) == st and float(r["lz"]) == c["lz"]
+                     and not r.get("knee_at_edge") and _finite(r.get("log10_knee"))
+                     and _finite(r.get("V_c")) and r["V_c"] > 0] for c in cs})
         verdicts[_tag(st)] = v
     return {"schema": "granviz.pipe_length", "schema_version": 1, "st_values": st_axis,
             "lengths": lz_axis, "runs": list(runs), "cells": cells, "verdicts": verdicts}
+
+
+def _finite(x):
+    return x is not None and math.isfinite(x)
 
 
 def _fmt(stat, spec=".3g"):
@@ -726,6 +757,8 @@ def _fmt(stat, spec=".3g"):
 
 def _meaning(verdicts):
     """What the verdicts mean for Table II (one paragraph)."""
+    from granviz.analysis.knee import VERDICTS
+
     vs = {k: v["verdict"] for k, v in verdicts.items()}
     if vs and all(v == "periodicity" for v in vs.values()):
         return ("The knee follows the period: at Lz = 80 the low-frequency end of the 1/f^alpha "
@@ -738,6 +771,16 @@ def _meaning(verdicts):
                 "intrinsic cluster scale, so a pipe longer than the settled length would not "
                 "change Table II's alpha range; at Lz = 80 it is still bounded by the cell "
                 "where the cell is shorter than that length.")
+    if "periodicity" in vs.values() and "intrinsic" in vs.values():
+        by = {w: ", ".join(f"St' = {k}" for k, x in vs.items() if x == w) for w in VERDICTS}
+        return (f"The verdicts differ: the period at {by['periodicity']}, an intrinsic scale at "
+                f"{by['intrinsic']}"
+                + (f", undecided at {by['undecided']}" if by["undecided"] else "")
+                + ". Where the period sets the knee, Table II's f_c = V_c / Lz and the lower "
+                "end of its alpha range belong to the 80-a cell. Before reading a settled knee "
+                "as a cluster scale, look at each seed's f_k Lz / V_c above: knees fitted on "
+                "harmonics of the return frequency (2, 3, ...) in some seeds and on it in others "
+                "settle on average without settling in any one pipe.")
     return ("The data do not decide between the two readings at the lengths run (see the "
             "verdict lines: error bars too wide or too few lengths); Table II's low-frequency "
             "end stays open: f_c/f0 and alpha's lower fit limit may belong to the 80-a cell.")
@@ -796,8 +839,20 @@ def pipe_length_markdown(summary):
                 f"{r['position_dt']:g}" if r["fits"] else "-",
                 f"{r['projected_bytes'] / 1e6:.0f}", "yes" if r["fits"] else "no"]) + " |")
     lines += ["", "## Verdict", ""]
+    lines += [("The knees in U0/a against the return time T_r = Lz / V_c (slope -1: the "
+               "period sets the knee; 0 over the longest lengths: an intrinsic scale), and "
+               "against Lz itself; then every seed's f_k Lz / V_c (1 at the return frequency, "
+               "2, 3 ... at its harmonics)."), ""]
     for st, v in summary["verdicts"].items():
         lines.append(f"- St' = {st}: **{v['verdict']}** ({v['reason']}).")
+        vl = v.get("against_lz")
+        if vl is not None:
+            lines.append(f"  - against Lz: {vl['verdict']} ({vl['reason']}).")
+        by = v.get("knee_scaled_by_seed")
+        if by:
+            lines.append("  - f_k Lz / V_c by seed: " + "; ".join(
+                f"Lz = {L}: " + (", ".join(f"{x:.2f}" for x in xs) if xs else "none resolved")
+                for L, xs in by.items()) + ".")
     lines += ["", "## What it means for Table II", "", _meaning(summary["verdicts"]), ""]
     if summary.get("failed"):
         lines += ["Failed runs: " + "; ".join(f"{k}: {v}" for k, v in summary["failed"].items()),
@@ -842,29 +897,34 @@ def spectra_figure(summary):
 
 
 def knee_figure(summary):
-    """The knee f_k (U0/a) against Lz per St', with a 1/Lz guide line."""
+    """The knee f_k (U0/a) against the return time T_r = Lz / V_c per St'; the
+    dashed line is the return frequency f = 1 / T_r itself (no fit)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(5.5, 4), dpi=100, layout="constrained")
     FigureCanvasAgg(fig)
     ax = fig.subplots()
+    span = []
     for st, v in summary["verdicts"].items():
-        lz = np.asarray(v["lz"], dtype=float)
+        x = np.asarray(v.get("return_time", v["lz"]), dtype=float)
         y = np.asarray(v["log10_knee"], dtype=float)
         e = np.nan_to_num(np.asarray(v["log10_knee_err"], dtype=float))
-        ok = np.isfinite(y)
+        ok = np.isfinite(y) & np.isfinite(x)
         if not np.any(ok):
             continue
-        ax.errorbar(lz[ok], 10 ** y[ok], yerr=[10 ** y[ok] - 10 ** (y[ok] - e[ok]),
-                                               10 ** (y[ok] + e[ok]) - 10 ** y[ok]],
+        ax.errorbar(x[ok], 10 ** y[ok], yerr=[10 ** y[ok] - 10 ** (y[ok] - e[ok]),
+                                              10 ** (y[ok] + e[ok]) - 10 ** y[ok]],
                     marker="o", capsize=3, label=f"St' = {st} ({v['verdict']})")
-        ax.plot(lz[ok], 10 ** y[ok][0] * lz[ok][0] / lz[ok], ls="--", lw=0.8, color="grey")
+        span += list(x[ok])
+    if span:
+        t = np.array([min(span) / 1.3, max(span) * 1.3])
+        ax.plot(t, 1.0 / t, ls="--", lw=0.8, color="grey", label="return frequency V_c / Lz")
     ax.set_xscale("log")
     ax.set_yscale("log")
-    ax.set_xlabel("Lz (a)")
+    ax.set_xlabel("return time Lz / V_c (a/U0)")
     ax.set_ylabel("knee f_k (U0/a)")
-    ax.set_title("knee against pipe length (dashed: 1/Lz)")
+    ax.set_title("knee against the return time (mean over seeds)")
     ax.legend(fontsize=8)
     return fig
 

@@ -113,11 +113,14 @@ def test_plan_of_the_whole_study_fits_the_budget_up_to_1280(tmp_path):
     r = rows[(100.0, 640.0)]
     assert r["wall_s_per_run"][0] == pytest.approx(cost_per_sample(640, 100)[0] * 1e-3
                                                    * (r["n_samples"] - 1))
-    # COST_MS_PER_SAMPLE (its comment: windows of Simulation.step at the auto settings)
-    assert cost_per_sample(640, 100) == pytest.approx((0.33, 19.0))
+    # COST_MS_PER_SAMPLE (its comment: windows of Simulation.step at the auto
+    # settings; at 640 whole study runs, seeds 1 and 2)
+    assert cost_per_sample(640, 100) == pytest.approx((477 / 133001e-3, 1081 / 133001e-3),
+                                                      rel=3e-3)
     assert cost_per_sample(1280, 10)[1] == pytest.approx(52.0)  # the saved plug
-    # between measured lengths: log-log, so St' = 10 at 640 lies between 1.44 and 52
-    assert 1.44 < cost_per_sample(640, 10)[1] < 52.0
+    # between measured lengths: log-log, so St' = 10 at 905 (half-way in log Lz)
+    # is the geometric mean of 640's 4.77 and 1280's 52
+    assert cost_per_sample(640 * 2 ** 0.5, 10)[1] == pytest.approx((4.77 * 52.0) ** 0.5)
     assert plan["wall_s"][0] <= plan["total_core_s"][0] <= 2 * plan["wall_s"][0] + 1e-6
     assert plan["over_time"] == [] and not plan["time_note"]  # no time budget asked
 
@@ -125,22 +128,23 @@ def test_plan_of_the_whole_study_fits_the_budget_up_to_1280(tmp_path):
 def test_time_budget_leaves_out_the_costliest_cells_and_says_so(tmp_path):
     from granviz.studies.pipe_length import fit_time_budget, run_cost_s
     plan = pipe_length_plan(tmp_path, lengths=[80, 160, 320, 640, 1280], seeds=3, hours=1.0)
-    # the plugs of long pipes (COST_MS_PER_SAMPLE): 0.7-3 h per run at St' = 100,
-    # Lz = 640 and at 1280; St' = 10 at 640 (0.22 h per run) fits
-    over = ["st100_lz1280", "st100_lz640", "st10_lz1280"]
+    # the plugs of long pipes (COST_MS_PER_SAMPLE): 2.5-3 h per run at Lz = 1280;
+    # Lz = 640 (0.12 and 0.30 h per run, measured) fits
+    over = ["st100_lz1280", "st10_lz1280"]
     assert plan["over_time"] == over
     assert plan["wall_s"][1] <= 3600.0
-    assert "St' = 10, Lz = 1280" in plan["time_note"] and "St' = 100, Lz = 640" in plan["time_note"]
+    assert "St' = 10, Lz = 1280" in plan["time_note"] and "St' = 100, Lz = 1280" in plan["time_note"]
+    assert "Lz = 640" not in plan["time_note"]
     rows = {r["key"]: r for r in plan["rows"]}
-    assert rows["st100_lz640"]["over_time"] and not rows["st10_lz640"]["over_time"]
-    # the costliest cells go first, and no more than needed: with 1.5 h the
-    # cheapest of them (St' = 100, Lz = 640: 0.70 h per run) fits again
+    assert rows["st10_lz1280"]["over_time"] and not rows["st100_lz640"]["over_time"]
+    # the costliest cells go first, and no more than needed: with 6 h the
+    # cheaper of them (St' = 10, Lz = 1280: 2.51 h per run) fits again
     specs = pipe_length_specs(tmp_path, lengths=[80, 160, 320, 640, 1280], seeds=3)
     kept, dropped = fit_time_budget(specs, 1.0, 2)
     assert set(dropped) == set(over)
-    assert len(kept) == len(specs) - 9
-    _, dropped_15h = fit_time_budget(specs, 1.5, 2)
-    assert "st100_lz640" not in dropped_15h and "st10_lz1280" in dropped_15h
+    assert len(kept) == len(specs) - 6
+    _, dropped_6h = fit_time_budget(specs, 6.0, 2)
+    assert list(dropped_6h) == ["st100_lz1280"]
     kept2, dropped2 = fit_time_budget(specs, 10_000.0, 2)
     assert dropped2 == {} and len(kept2) == len(specs)
     costliest_kept = max(run_cost_s(s)[1] for s in kept)
@@ -197,6 +201,39 @@ def test_summary_verdicts_on_synthetic_knees():
     assert c["n_seeds"] == 3 and c["n"] == 240
     assert c["log10_knee"]["err"] == pytest.approx(0.03 / math.sqrt(3))
     assert c["spectrum_S"] == [1.0, 0.5]
+
+
+def test_a_knee_at_the_return_frequency_is_the_period_when_v_c_falls_with_lz():
+    # V_c falls as Lz^-0.5 (St' = 100 coarsens: 0.21 at 80, 0.10 at 640 in the
+    # study), and the knee sits at V_c / Lz: it moves as Lz^-1.5, not 1/Lz, yet the
+    # period sets it; one seed at 640 is fitted on the 2nd harmonic
+    runs = []
+    for lz in [80.0, 160.0, 320.0, 640.0]:
+        vc = 0.21 * (lz / 80.0) ** -0.5
+        for seed, o in enumerate([-0.03, 0.0, 0.03]):
+            r = _run(100.0, lz, seed, math.log10(vc / lz) + o)
+            r["V_c"] = vc
+            runs.append(r)
+    runs[-1]["log10_knee"] = math.log10(2 * runs[-1]["V_c"] / 640.0)
+    for lz in [80.0, 160.0, 320.0, 640.0]:  # St' = 10 beside it: a knee that settles
+        for seed, o in enumerate([-0.03, 0.0, 0.03]):
+            runs.append(_run(10.0, lz, seed, math.log10(0.05 / min(lz, 160.0)) + o))
+    s = summarize_pipe_length(runs)
+    assert s["verdicts"]["10"]["verdict"] == "intrinsic"
+    v = s["verdicts"]["100"]
+    assert v["verdict"] == "periodicity"
+    assert v["all"]["slope"] == pytest.approx(-1.0, abs=0.15)
+    assert v["return_time"] == pytest.approx([lz / (0.21 * (lz / 80) ** -0.5)
+                                              for lz in (80, 160, 320, 640)])
+    # against Lz the same knees fall as Lz^-1.5: neither -1 nor 0
+    assert v["against_lz"]["verdict"] == "undecided"
+    assert v["against_lz"]["all"]["slope"] == pytest.approx(-1.5, abs=0.2)
+    assert v["knee_scaled_by_seed"]["640"] == pytest.approx(
+        [10 ** -0.03, 1.0, 2.0], rel=1e-9)
+    md = pipe_length_markdown(s)
+    assert "against Lz: undecided" in md and "Lz = 640: 0.93, 1.00, 2.00" in md
+    assert "over Lz / V_c (a/U0) 381-8620 is -1" in md  # 80 / 0.21 to 640 / 0.0742
+    assert "The verdicts differ: the period at St' = 100, an intrinsic scale at St' = 10" in md
 
 
 def test_knees_on_the_range_edge_do_not_enter_the_verdict():
