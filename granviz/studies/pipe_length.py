@@ -43,7 +43,9 @@ Analysis of one run (:func:`analyze_pipe_run`), over the samples after
 slab-averaged spectrum (:func:`granviz.analysis.spectra.slab_spectrum`,
 triangular window), alpha over [f_c, f_s]
 (:func:`granviz.analysis.spectra.fit_alpha`), the knee of the spectrum over
-[f0, f_s] (:func:`granviz.analysis.knee.fit_knee`) and the dense bands.
+[f0, f_s] (:func:`granviz.analysis.knee.fit_knee`), the frequency of the
+spectrum's maximum below f_s (``f_peak``, needs no model) and the dense
+bands.
 
 Dense bands.  A kymograph row, smoothed over 4 a along z (periodic), is
 dense where it exceeds ``band_factor`` (1.5) times the mean density; a
@@ -159,7 +161,8 @@ N_SPECTRUM_POINTS = 60
 
 CELL_QUANTITIES = ("V_bar", "V_c", "V_c_over_V_bar", "alpha", "f_c_over_f0", "f_s_over_f0",
                    "bands", "bands_per_80a", "log10_knee", "log10_knee_over_f0",
-                   "log10_knee_scaled", "knee_a_lo", "knee_a_hi", "collisions_per_sample",
+                   "log10_knee_scaled", "log10_peak", "peak_scaled", "knee_a_lo", "knee_a_hi",
+                   "collisions_per_sample",
                    "capped_fraction")
 
 
@@ -548,7 +551,8 @@ def analyze_pipe_run(path, t_skip=T_SKIP, max_kymo_rows=16384):
         ``V_c`` (U0), ``f_c_over_f0``, ``f_s_over_f0``, ``alpha``, ``knee``
         (the :class:`granviz.analysis.knee.KneeFit` keys without arrays, f_k in
         U0/a), ``log10_knee`` (U0/a), ``log10_knee_over_f0``, ``log10_knee_scaled``
-        (log10 of f_k Lz / V_c), ``bands``, ``bands_per_80a``, ``kymo_stride``
+        (log10 of f_k Lz / V_c), ``log10_peak`` (U0/a) and ``peak_scaled``
+        (f_peak Lz / V_c) of the spectrum's maximum below f_s, ``bands``, ``bands_per_80a``, ``kymo_stride``
         (samples between the kymograph rows used), ``kymograph_every`` (samples
         between stored rows), ``position_every`` (samples between frames),
         ``projected_bytes`` (the file's layout, 0 if not recorded),
@@ -613,6 +617,11 @@ def analyze_pipe_run(path, t_skip=T_SKIP, max_kymo_rows=16384):
     except ValueError as exc:
         notes.append(f"knee: {exc}")
     lk = knee.get("log10_f_k", math.nan)
+    # the spectrum's maximum below f_s: a model-free low-frequency end (plugs make
+    # the spectrum a comb at V_c / Lz and its harmonics, where a broken power law
+    # may break at any tooth)
+    below = f <= (f_s if math.isfinite(f_s) and f_s > f[0] else f[-1])
+    f_peak = float(f[below][int(np.argmax(S[below]))]) if np.any(below) else math.nan
     try:
         tr = transient_time(slab_all, vb_all, dt_s)
     except ValueError:
@@ -634,6 +643,8 @@ def analyze_pipe_run(path, t_skip=T_SKIP, max_kymo_rows=16384):
             "f_c_over_f0": f_c / f0, "f_s_over_f0": f_s / f0, "alpha": alpha, "knee": knee,
             "log10_knee": lk, "log10_knee_over_f0": lk - math.log10(f0),
             "log10_knee_scaled": (lk + math.log10(lz / v_c)) if v_c > 0 else math.nan,
+            "log10_peak": math.log10(f_peak) if f_peak > 0 else math.nan,
+            "peak_scaled": f_peak * lz / v_c if v_c > 0 else math.nan,
             "knee_a_lo": knee.get("a_lo", math.nan), "knee_a_hi": knee.get("a_hi", math.nan),
             "knee_at_edge": bool(knee.get("at_edge", False)),
             "bands": bands, "bands_per_80a": bands * 80.0 / lz,
@@ -734,8 +745,20 @@ def summarize_pipe_length(runs, z=2.0):
         v = knee_verdict([t for t, k in zip(t_ret, ok) if k],
                          [a for a, k in zip(y, ok) if k], [b for b, k in zip(e, ok) if k], z=z,
                          x_name="Lz / V_c (a/U0)")
+        yp = [c["log10_peak"]["mean"] for c in cs]
+        ep = [c["log10_peak"]["err"] for c in cs]
+        yp = [math.nan if a is None else a for a in yp]
+        ep = [math.nan if b is None else b for b in ep]
         v.update(lz=lz, log10_knee=y, log10_knee_err=e, return_time=t_ret,
                  against_lz=knee_verdict(lz, y, e, z=z),
+                 peak=knee_verdict([t for t, k in zip(t_ret, ok) if k],
+                                   [a for a, k in zip(yp, ok) if k],
+                                   [b for b, k in zip(ep, ok) if k], z=z,
+                                   x_name="Lz / V_c (a/U0)"),
+                 peak_scaled_by_seed={f"{c['lz']:g}": [
+                     r["peak_scaled"] for r in runs
+                     if float(r["st"]) == st and float(r["lz"]) == c["lz"]
+                     and _finite(r.get("peak_scaled"))] for c in cs},
                  knee_scaled_by_seed={f"{c['lz']:g}": [
                      10 ** r["log10_knee"] * r["lz"] / r["V_c"] for r in runs
                      if float(r["st"]) == st and float(r["lz"]) == c["lz"]
@@ -756,18 +779,30 @@ def _fmt(stat, spec=".3g"):
 
 
 def _meaning(verdicts):
-    """What the verdicts mean for Table II (one paragraph)."""
+    """What the verdicts mean for Table II (one paragraph): the knees', then the
+    spectral maximum's where that says otherwise."""
+    text = _meaning_of({k: v["verdict"] for k, v in verdicts.items()})
+    peaks = {k: v["peak"]["verdict"] for k, v in verdicts.items() if v.get("peak")}
+    if peaks and len(peaks) == len(verdicts) and set(peaks.values()) == {"periodicity"} and any(
+            v["verdict"] != "periodicity" for v in verdicts.values()):
+        text += (" The spectrum's maximum below f_s, which needs no model, follows the "
+                 "return frequency V_c / Lz at every St' (periodicity): "
+                 + _meaning_of(peaks))
+    return text
+
+
+def _meaning_of(vs):
+    """The paragraph for one set of verdicts {St': verdict}."""
     from granviz.analysis.knee import VERDICTS
 
-    vs = {k: v["verdict"] for k, v in verdicts.items()}
     if vs and all(v == "periodicity" for v in vs.values()):
-        return ("The knee follows the period: at Lz = 80 the low-frequency end of the 1/f^alpha "
+        return ("The low-frequency end follows the period: at Lz = 80 the end of the 1/f^alpha "
                 "range of Table II is set by the periodic cell (f_c = V_c / Lz), not by the "
                 "dynamics; f_c/f0 and the lower end of the alpha fit are properties of the "
                 "80-a cell, and alpha over f_c..f_s is measured on a range whose lower end "
                 "would move down in a longer pipe.")
     if vs and all(v == "intrinsic" for v in vs.values()):
-        return ("The knee settles at an Lz-independent frequency: the low-frequency end is an "
+        return ("The low-frequency end settles at an Lz-independent frequency: it is an "
                 "intrinsic cluster scale, so a pipe longer than the settled length would not "
                 "change Table II's alpha range; at Lz = 80 it is still bounded by the cell "
                 "where the cell is shorter than that length.")
@@ -842,7 +877,8 @@ def pipe_length_markdown(summary):
     lines += [("The knees in U0/a against the return time T_r = Lz / V_c (slope -1: the "
                "period sets the knee; 0 over the longest lengths: an intrinsic scale), and "
                "against Lz itself; then every seed's f_k Lz / V_c (1 at the return frequency, "
-               "2, 3 ... at its harmonics)."), ""]
+               "2, 3 ... at its harmonics); then the same for the frequency of the "
+               "spectrum's maximum below f_s, which needs no model."), ""]
     for st, v in summary["verdicts"].items():
         lines.append(f"- St' = {st}: **{v['verdict']}** ({v['reason']}).")
         vl = v.get("against_lz")
@@ -853,6 +889,15 @@ def pipe_length_markdown(summary):
             lines.append("  - f_k Lz / V_c by seed: " + "; ".join(
                 f"Lz = {L}: " + (", ".join(f"{x:.2f}" for x in xs) if xs else "none resolved")
                 for L, xs in by.items()) + ".")
+        vp = v.get("peak")
+        if vp is not None:
+            lines.append(f"  - the spectrum's maximum below f_s, against Lz / V_c: "
+                         f"{vp['verdict']} ({vp['reason']}).")
+        bp = v.get("peak_scaled_by_seed")
+        if bp:
+            lines.append("  - f_peak Lz / V_c by seed: " + "; ".join(
+                f"Lz = {L}: " + ", ".join(f"{x:.2f}" for x in xs) for L, xs in bp.items()
+                if xs) + ".")
     lines += ["", "## What it means for Table II", "", _meaning(summary["verdicts"]), ""]
     if summary.get("failed"):
         lines += ["Failed runs: " + "; ".join(f"{k}: {v}" for k, v in summary["failed"].items()),
@@ -897,8 +942,9 @@ def spectra_figure(summary):
 
 
 def knee_figure(summary):
-    """The knee f_k (U0/a) against the return time T_r = Lz / V_c per St'; the
-    dashed line is the return frequency f = 1 / T_r itself (no fit)."""
+    """The knee f_k (U0/a, mean over seeds) and each seed's spectral maximum
+    against the return time T_r = Lz / V_c per St'; the dashed line is the
+    return frequency f = 1 / T_r itself (no fit)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -913,18 +959,29 @@ def knee_figure(summary):
         ok = np.isfinite(y) & np.isfinite(x)
         if not np.any(ok):
             continue
-        ax.errorbar(x[ok], 10 ** y[ok], yerr=[10 ** y[ok] - 10 ** (y[ok] - e[ok]),
-                                              10 ** (y[ok] + e[ok]) - 10 ** y[ok]],
-                    marker="o", capsize=3, label=f"St' = {st} ({v['verdict']})")
+        line = ax.errorbar(x[ok], 10 ** y[ok], yerr=[10 ** y[ok] - 10 ** (y[ok] - e[ok]),
+                                                     10 ** (y[ok] + e[ok]) - 10 ** y[ok]],
+                           marker="o", capsize=3, label=f"St' = {st}: knee ({v['verdict']})")
         span += list(x[ok])
+        bp = v.get("peak_scaled_by_seed") or {}
+        px = [t for t, L in zip(x, v["lz"]) for _ in bp.get(f"{L:g}", [])]
+        py = [q / t for t, L in zip(x, v["lz"]) for q in bp.get(f"{L:g}", [])]
+        span += px
+        if px:  # each seed's spectral maximum, f_peak = (f_peak Lz / V_c) / T_r
+            ax.plot(px, py, ls="none", marker="s", mfc="none", ms=6,
+                    color=line[0].get_color(),
+                    label=f"St' = {st}: spectral maximum, each seed "
+                          f"({v['peak']['verdict'] if v.get('peak') else '-'})")
     if span:
         t = np.array([min(span) / 1.3, max(span) * 1.3])
         ax.plot(t, 1.0 / t, ls="--", lw=0.8, color="grey", label="return frequency V_c / Lz")
     ax.set_xscale("log")
     ax.set_yscale("log")
+    from matplotlib.ticker import NullFormatter
+    ax.xaxis.set_minor_formatter(NullFormatter())  # the minor labels run into each other
     ax.set_xlabel("return time Lz / V_c (a/U0)")
-    ax.set_ylabel("knee f_k (U0/a)")
-    ax.set_title("knee against the return time (mean over seeds)")
+    ax.set_ylabel("frequency (U0/a)")
+    ax.set_title("low-frequency end against the return time")
     ax.legend(fontsize=8)
     return fig
 

@@ -213,11 +213,15 @@ def test_a_knee_at_the_return_frequency_is_the_period_when_v_c_falls_with_lz():
         for seed, o in enumerate([-0.03, 0.0, 0.03]):
             r = _run(100.0, lz, seed, math.log10(vc / lz) + o)
             r["V_c"] = vc
+            r["log10_peak"], r["peak_scaled"] = math.log10(vc / lz) - o, 10 ** -o
             runs.append(r)
     runs[-1]["log10_knee"] = math.log10(2 * runs[-1]["V_c"] / 640.0)
     for lz in [80.0, 160.0, 320.0, 640.0]:  # St' = 10 beside it: a knee that settles
         for seed, o in enumerate([-0.03, 0.0, 0.03]):
-            runs.append(_run(10.0, lz, seed, math.log10(0.05 / min(lz, 160.0)) + o))
+            r = _run(10.0, lz, seed, math.log10(0.05 / min(lz, 160.0)) + o)
+            # ... while its spectrum peaks at the return frequency, 0.1 / Lz
+            r["log10_peak"], r["peak_scaled"] = math.log10(0.1 / lz) + o, 10 ** o
+            runs.append(r)
     s = summarize_pipe_length(runs)
     assert s["verdicts"]["10"]["verdict"] == "intrinsic"
     v = s["verdicts"]["100"]
@@ -230,10 +234,18 @@ def test_a_knee_at_the_return_frequency_is_the_period_when_v_c_falls_with_lz():
     assert v["against_lz"]["all"]["slope"] == pytest.approx(-1.5, abs=0.2)
     assert v["knee_scaled_by_seed"]["640"] == pytest.approx(
         [10 ** -0.03, 1.0, 2.0], rel=1e-9)
+    # the spectrum's maximum: at the return frequency in every seed here
+    assert v["peak"]["verdict"] == "periodicity"
+    assert v["peak_scaled_by_seed"]["320"] == pytest.approx([10 ** 0.03, 1.0, 10 ** -0.03])
     md = pipe_length_markdown(s)
+    assert "f_peak Lz / V_c by seed: Lz = 80: 1.07, 1.00, 0.93" in md
     assert "against Lz: undecided" in md and "Lz = 640: 0.93, 1.00, 2.00" in md
     assert "over Lz / V_c (a/U0) 381-8620 is -1" in md  # 80 / 0.21 to 640 / 0.0742
     assert "The verdicts differ: the period at St' = 100, an intrinsic scale at St' = 10" in md
+    assert s["verdicts"]["10"]["peak"]["verdict"] == "periodicity"
+    assert ("The spectrum's maximum below f_s, which needs no model, follows the return "
+            "frequency V_c / Lz at every St' (periodicity): The low-frequency end follows the "
+            "period") in md
 
 
 def test_knees_on_the_range_edge_do_not_enter_the_verdict():
@@ -286,6 +298,10 @@ def test_whole_command_on_tiny_pipes(tmp_path, capsys):
     for r in summ["runs"]:
         assert r["n_record"] == 200 and math.isfinite(r["V_bar"]) and r["V_bar"] > 0
         assert math.isfinite(r["log10_knee"])
+        # the spectrum's maximum lies between f0 and f_s
+        f0 = 1.0 / r["t_record"]
+        assert f0 * (1 - 1e-9) <= 10 ** r["log10_peak"] <= r["f_s_over_f0"] * f0 * (1 + 1e-9)
+        assert r["peak_scaled"] == pytest.approx(10 ** r["log10_peak"] * r["lz"] / r["V_c"])
         assert r["capped_fraction"] == 0.0 and r["collisions_per_sample"] < 50
     for c in summ["cells"]:
         assert c["n_seeds"] == 2 and c["log10_knee"]["err"] is not None
