@@ -552,8 +552,8 @@ def analyze_pipe_run(path, t_skip=T_SKIP, max_kymo_rows=16384):
         (the :class:`granviz.analysis.knee.KneeFit` keys without arrays, f_k in
         U0/a), ``log10_knee`` (U0/a), ``log10_knee_over_f0``, ``log10_knee_scaled``
         (log10 of f_k Lz / V_c), ``log10_peak`` (U0/a) and ``peak_scaled``
-        (f_peak Lz / V_c) of the spectrum's maximum below f_s, ``bands``, ``bands_per_80a``, ``kymo_stride``
-        (samples between the kymograph rows used), ``kymograph_every`` (samples
+        (f_peak Lz / V_c) of the spectrum's maximum below f_s, ``bands``,
+        ``bands_per_80a``, ``kymo_stride`` (samples between the kymograph rows used), ``kymograph_every`` (samples
         between stored rows), ``position_every`` (samples between frames),
         ``projected_bytes`` (the file's layout, 0 if not recorded),
         ``spectrum_f`` (U0/a), ``spectrum_S`` (log-binned), ``transient``,
@@ -733,28 +733,23 @@ def summarize_pipe_length(runs, z=2.0):
             # move as 1/Lz by construction and must not enter the verdict
             c["knee_resolved"] = c["knees_at_edge"] * 2 <= c["n_seeds"]
         lz = [c["lz"] for c in cs]
-        vc = [c["V_c"]["mean"] for c in cs]
-        y = [c["log10_knee"]["mean"] if c["knee_resolved"] else math.nan for c in cs]
-        e = [c["log10_knee"]["err"] for c in cs]
-        y = [math.nan if v is None else v for v in y]
-        e = [math.nan if v is None else v for v in e]
+        y = _nan([c["log10_knee"]["mean"] if c["knee_resolved"] else None for c in cs])
+        e = _nan([c["log10_knee"]["err"] for c in cs])
         # the return time Lz / V_c; a cell without a V_c gives no point
-        t_ret = [L / u if u is not None and math.isfinite(u) and u > 0 else math.nan
-                 for L, u in zip(lz, vc)]
+        t_ret = [L / u if _finite(u) and u > 0 else math.nan
+                 for L, u in zip(lz, (c["V_c"]["mean"] for c in cs))]
         ok = [math.isfinite(t) for t in t_ret]
-        v = knee_verdict([t for t, k in zip(t_ret, ok) if k],
-                         [a for a, k in zip(y, ok) if k], [b for b, k in zip(e, ok) if k], z=z,
-                         x_name="Lz / V_c (a/U0)")
-        yp = [c["log10_peak"]["mean"] for c in cs]
-        ep = [c["log10_peak"]["err"] for c in cs]
-        yp = [math.nan if a is None else a for a in yp]
-        ep = [math.nan if b is None else b for b in ep]
+
+        def on_return(vals, errs):
+            keep = [(t, a, b) for t, a, b, k in zip(t_ret, vals, errs, ok) if k]
+            return knee_verdict([q[0] for q in keep], [q[1] for q in keep],
+                                [q[2] for q in keep], z=z, x_name="Lz / V_c (a/U0)")
+
+        v = on_return(y, e)
         v.update(lz=lz, log10_knee=y, log10_knee_err=e, return_time=t_ret,
                  against_lz=knee_verdict(lz, y, e, z=z),
-                 peak=knee_verdict([t for t, k in zip(t_ret, ok) if k],
-                                   [a for a, k in zip(yp, ok) if k],
-                                   [b for b, k in zip(ep, ok) if k], z=z,
-                                   x_name="Lz / V_c (a/U0)"),
+                 peak=on_return(_nan([c["log10_peak"]["mean"] for c in cs]),
+                                _nan([c["log10_peak"]["err"] for c in cs])),
                  peak_scaled_by_seed={f"{c['lz']:g}": [
                      r["peak_scaled"] for r in runs
                      if float(r["st"]) == st and float(r["lz"]) == c["lz"]
@@ -771,6 +766,11 @@ def summarize_pipe_length(runs, z=2.0):
 
 def _finite(x):
     return x is not None and math.isfinite(x)
+
+
+def _nan(xs):
+    """None (a JSON null) as NaN."""
+    return [math.nan if x is None else x for x in xs]
 
 
 def _fmt(stat, spec=".3g"):
