@@ -32,6 +32,9 @@ def add_arguments(p):
                    help="seeds per point (default 3)")
     p.add_argument("--f0-factor", type=positive_float, default=4.0, metavar="F",
                    help="record long enough that f0 <= f_c / F (default 4)")
+    p.add_argument("--f0-target", type=positive_float, default=8.0, metavar="F",
+                   help="a longer record, f0 <= f_c / F, for the cells the time budget still "
+                        "allows, cheapest first (default 8; equal to --f0-factor for none)")
     p.add_argument("--t-record", type=positive_float, default=None, metavar="T",
                    help="fixed record length in a/U0 for every run (instead of --f0-factor)")
     p.add_argument("--t-skip", type=float, default=T_SKIP, metavar="T",
@@ -124,7 +127,7 @@ def main(args):
                                     seeds=args.seeds, overrides=over, f0_factor=args.f0_factor,
                                     t_record=args.t_record, t_skip=args.t_skip,
                                     budget_bytes=budget, n_workers=args.workers,
-                                    hours=hours)
+                                    hours=hours, f0_target=args.f0_target)
             plan["settings"]["hydro_label"] = label
             md = plan_markdown(plan)
             print(md, end="")
@@ -139,7 +142,8 @@ def main(args):
                                 seeds=args.seeds, overrides=over, hydro_label=label,
                                 accuracy_note=note, f0_factor=args.f0_factor,
                                 t_record=args.t_record, t_skip=args.t_skip,
-                                budget_bytes=budget, hours=hours, n_workers=args.workers)
+                                budget_bytes=budget, hours=hours, n_workers=args.workers,
+                                f0_target=args.f0_target)
             print(pipe_length_markdown(s))
             print("wrote " + ", ".join(s["paths"].values()))
             return 0
@@ -149,7 +153,7 @@ def main(args):
                             t_record=args.t_record, t_skip=args.t_skip,
                             scheduler=args.scheduler, n_workers=args.workers,
                             retries=args.retries, progress=not args.no_progress,
-                            budget_bytes=budget, hours=hours)
+                            budget_bytes=budget, hours=hours, f0_target=args.f0_target)
     except (ValueError, RunFileError) as exc:
         raise CommandError(str(exc)) from None
     print(pipe_length_markdown(s))

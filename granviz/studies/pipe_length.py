@@ -465,6 +465,70 @@ def fit_time_budget(specs, hours, n_workers=2):
     return [s for s in specs if _cell_key(s) in keep], dropped
 
 
+def upgrade_records(specs, target_specs, hours, n_workers=2):
+    """Give cells the longer record of ``target_specs`` where the time budget allows.
+
+    The issue's "f0 <= f_c / 8 where it fits": starting from ``specs`` (the
+    cells :func:`fit_time_budget` kept, at the minimum record), each (St', Lz)
+    cell whose longer record fits the file budget takes it, cheapest extra
+    projected time first (slowest column of :func:`run_cost_s`), as long as
+    the projected wall time on ``n_workers`` stays within ``hours`` (every
+    such cell when ``hours`` is None).
+
+    Parameters
+    ----------
+    specs : list of PipeRun
+    target_specs : list of PipeRun or None
+        The same runs planned for the longer record (None: no upgrade).
+    hours : float or None
+    n_workers : int
+
+    Returns
+    -------
+    specs : list of PipeRun
+        ``specs`` with the upgraded cells' runs replaced, in the same order.
+    upgraded : list of str
+        Cell keys that took the longer record.
+    """
+    if not target_specs:
+        return list(specs), []
+    target = {s.key: s for s in target_specs}
+    cells = {}
+    for s in specs:
+        cells.setdefault(_cell_key(s), []).append(s)
+    chosen = dict(cells)
+
+    def extra(key):
+        return sum(run_cost_s(target[s.key])[1] - run_cost_s(s)[1] for s in cells[key])
+
+    upgraded = []
+    for key in sorted(cells, key=extra):
+        longer = [target.get(s.key) for s in cells[key]]
+        if any(t is None or not t.storage.fits for t in longer):
+            continue
+        trial = dict(chosen, **{key: longer})
+        wall = _lpt_wall([run_cost_s(s)[1] for v in trial.values() for s in v], n_workers)
+        if hours is None or wall <= hours * 3600.0:
+            chosen = trial
+            upgraded.append(key)
+    by_key = {s.key: s for v in chosen.values() for s in v}
+    return [by_key[s.key] for s in specs], sorted(upgraded)
+
+
+def _longer_records(out_dir, lengths, st_values, seeds, overrides, f0_factor, f0_target,
+                    t_record, t_skip, budget_bytes, vc_guess=None):
+    """The runs planned for ``f0_target`` (None when there is nothing to upgrade)."""
+    if f0_target is None or t_record is not None:
+        return None
+    if not (math.isfinite(f0_target) and f0_target >= f0_factor):
+        raise ValueError(f"f0_target must be a number >= f0_factor ({f0_factor:g}), "
+                         f"got {f0_target!r}")
+    if f0_target == f0_factor:
+        return None
+    return pipe_length_specs(out_dir, lengths, st_values, seeds, overrides, f0_target, None,
+                             t_skip, vc_guess=vc_guess, budget_bytes=budget_bytes)
+
+
 def _time_note(dropped, hours, n_workers):
     if not dropped:
         return ""
@@ -828,7 +892,8 @@ def pipe_length_markdown(summary):
              (f"N = {DENSITY} Lz spheres in 6 x 2 x Lz; slabs of {SLAB_HEIGHT:g} a, kymograph "
              f"bins of {KYMO_BIN:g} a; hydro settings: {s.get('hydro_label', '?')}; "
              f"{s.get('seeds', '?')} seed(s); transient {s.get('t_skip', '?')} a/U0 left out; "
-             f"record planned for f0 <= f_c / {s.get('f0_factor', '?')}. Mean ± standard error "
+             f"record planned for f0 <= f_c / {s.get('f0_factor', '?')} at least (longer where "
+             "the time budget allows: f_c/f0 planned per cell below). Mean ± standard error "
              "over seeds (the knee: of log10 f_k over seeds)."), ""]
     if s.get("accuracy_note"):
         lines += [s["accuracy_note"], ""]
@@ -1056,7 +1121,8 @@ def _storage_row(spec):
 
 def pipe_length_plan(out_dir, lengths=DEFAULT_LENGTHS, st_values=DEFAULT_ST, seeds=3,
                      overrides=None, f0_factor=4.0, t_record=None, t_skip=T_SKIP,
-                     budget_bytes=DEFAULT_BUDGET, n_workers=2, vc_guess=None, hours=None):
+                     budget_bytes=DEFAULT_BUDGET, n_workers=2, vc_guess=None, hours=None,
+                     f0_target=8.0):
     """The study's runs, record lengths, storage and estimated cost; nothing is run.
 
     Parameters are those of :func:`run_pipe_length`.
@@ -1075,14 +1141,20 @@ def pipe_length_plan(out_dir, lengths=DEFAULT_LENGTHS, st_values=DEFAULT_ST, see
     specs = pipe_length_specs(out_dir, lengths, st_values, seeds, overrides, f0_factor,
                               t_record, t_skip, vc_guess=vc_guess, budget_bytes=budget_bytes)
     fitting = [s for s in specs if s.storage.fits]
-    _, over_time = fit_time_budget(fitting, hours, n_workers)
+    kept, over_time = fit_time_budget(fitting, hours, n_workers)
+    longer = _longer_records(out_dir, lengths, st_values, seeds, overrides, f0_factor,
+                             f0_target, t_record, t_skip, budget_bytes, vc_guess)
+    kept, upgraded = upgrade_records(kept, longer, hours, n_workers)
+    chosen = {s.key: s for s in kept}
     rows, seen = [], set()
     for s in specs:
         key = _cell_key(s)
         if key in seen:
             continue
         seen.add(key)
+        s = chosen.get(s.key, s)
         r = _storage_row(s)
+        r["f0_factor"] = float(f0_target if key in upgraded else f0_factor)
         r["key"] = key
         r["seeds"] = int(seeds)
         r["vc_rule"] = ("fixed record (--t-record)" if t_record is not None else
@@ -1097,14 +1169,16 @@ def pipe_length_plan(out_dir, lengths=DEFAULT_LENGTHS, st_values=DEFAULT_ST, see
     p0 = specs[0].params
     return {"schema": "granviz.pipe_length_plan", "schema_version": 2, "rows": rows,
             "refused": [r["key"] for r in rows if not r["fits"]],
-            "over_time": sorted(over_time), "hours": hours,
+            "over_time": sorted(over_time), "upgraded": upgraded, "hours": hours,
             "time_note": _time_note(over_time, hours, n_workers) if hours else "",
             "total_core_s": [sum(r["wall_s_per_run"][c] * r["seeds"] for r in runnable)
                              for c in (0, 1)],
             "wall_s": walls, "n_workers": int(n_workers),
             "settings": {"lengths": [float(v) for v in lengths],
                          "st_values": [float(v) for v in st_values], "seeds": int(seeds),
-                         "f0_factor": float(f0_factor), "t_record": t_record,
+                         "f0_factor": float(f0_factor),
+                         "f0_target": None if f0_target is None else float(f0_target),
+                         "t_record": t_record,
                          "t_skip": float(t_skip), "budget_bytes": float(budget_bytes),
                          "hydro": p0.hydro, "dt": p0.dt, "r_lub": p0.r_lub,
                          "hydro_every": p0.hydro_every}}
@@ -1118,7 +1192,9 @@ def plan_markdown(plan):
     """The plan of :func:`pipe_length_plan` as Markdown (printed by ``--plan``)."""
     st = plan["settings"]
     lines = ["# Pipe-length study: plan (nothing run)", "",
-             (f"Record: f0 <= f_c / {st['f0_factor']:g} with f_c = V_c / Lz from a conservative "
+             (f"Record: f0 <= f_c / {st['f0_factor']:g} (f_c / {st.get('f0_target') or st['f0_factor']:g} "
+              "for the cells the time budget still allows, cheapest first: the column "
+              "'f0 <= f_c /') with f_c = V_c / Lz from a conservative "
              "V_c per Lz (the slowest seed measured at the longest measured length up to Lz, "
              "lowered for longer pipes by the steepest power law in Lz measured at that St'; "
              f"see `planned_vc`), after a transient of {st['t_skip']:g} a/U0. "
@@ -1128,14 +1204,15 @@ def plan_markdown(plan):
              "Wall time from measured costs per sample at the `auto` 5 % settings "
              "(fastest / slowest of 3 windows, `COST_MS_PER_SAMPLE`; St' = 10's slowest "
              "is its plug)."), "",
-             ("| St' | Lz | N | V_c planned | rule | record (a/U0) | run (a/U0) | samples | "
-             "slabs | kymograph every (a/U0) | frames every (a/U0) | projected MB | fits | "
-             "ms / sample | core time / run | in the time budget |"),
-             "|" + "---|" * 16]
+             ("| St' | Lz | N | V_c planned | rule | f0 <= f_c / | record (a/U0) | run (a/U0) | "
+             "samples | slabs | kymograph every (a/U0) | frames every (a/U0) | projected MB | "
+             "fits | ms / sample | core time / run | in the time budget |"),
+             "|" + "---|" * 17]
     for r in plan["rows"]:
         vc = "-" if not math.isfinite(r["vc_planned"]) else f"{r['vc_planned']:.4f}"
         lines.append("| " + " | ".join([
             _tag(r["st"]), f"{r['lz']:g}", str(r["n"]), vc, r["vc_rule"],
+            "-" if st.get("t_record") is not None else f"{r['f0_factor']:g}",
             f"{r['t_record']:.0f}", f"{r['t_end']:.0f}", str(r["n_samples"]), r["slab_dtype"],
             f"{r['kymograph_dt']:g}" if r["fits"] else "-",
             f"{r['position_dt']:g}" if r["fits"] else "-",
@@ -1190,7 +1267,7 @@ def write_outputs(out_dir, summary):
 def report_finished(out_dir, lengths=DEFAULT_LENGTHS, st_values=DEFAULT_ST, seeds=3,
                     overrides=None, hydro_label=None, accuracy_note=None, f0_factor=4.0,
                     t_record=None, t_skip=T_SKIP, z=2.0, budget_bytes=DEFAULT_BUDGET,
-                    hours=None, n_workers=2):
+                    hours=None, n_workers=2, f0_target=8.0):
     """Analyse the finished run files of the study in ``out_dir`` (no simulation).
 
     The runs of :func:`pipe_length_specs` whose complete file is present and
@@ -1208,6 +1285,9 @@ def report_finished(out_dir, lengths=DEFAULT_LENGTHS, st_values=DEFAULT_ST, seed
     specs = pipe_length_specs(out_dir, lengths, st_values, seeds, overrides, f0_factor,
                               t_record, t_skip, budget_bytes=budget_bytes)
     specs, over_time = fit_time_budget(specs, hours, n_workers)
+    specs, _ = upgrade_records(specs, _longer_records(
+        out_dir, lengths, st_values, seeds, overrides, f0_factor, f0_target, t_record, t_skip,
+        budget_bytes), hours, n_workers)
     runs = []
     for s in specs:
         st = file_state(s.path) if os.path.exists(s.path) else None
@@ -1230,7 +1310,7 @@ def run_pipe_length(out_dir, lengths=DEFAULT_LENGTHS, st_values=DEFAULT_ST, seed
                     overrides=None, hydro_label=None, accuracy_note=None, f0_factor=4.0,
                     t_record=None, t_skip=T_SKIP, scheduler=None, n_workers=2, retries=3,
                     progress=True, z=2.0, on_submit=None, budget_bytes=DEFAULT_BUDGET,
-                    hours=None):
+                    hours=None, f0_target=8.0):
     """Run the study on Dask and write ``pipe_length.json``/``.md`` and the figures.
 
     Parameters
@@ -1259,6 +1339,10 @@ def run_pipe_length(out_dir, lengths=DEFAULT_LENGTHS, st_values=DEFAULT_ST, seed
         Wall-time budget of the whole study on ``n_workers``: the costliest
         (St', Lz) are left out until the projected time fits
         (:func:`fit_time_budget`); they are listed under ``not_run``.
+    f0_target : float, optional
+        Longer record where the budget allows: f0 <= f_c / f0_target instead of
+        f_c / f0_factor, cheapest cells first (:func:`upgrade_records`; None or
+        ``f0_factor`` for none).
 
     Returns
     -------
@@ -1280,6 +1364,9 @@ def run_pipe_length(out_dir, lengths=DEFAULT_LENGTHS, st_values=DEFAULT_ST, seed
     specs, over_time = fit_time_budget(specs, hours, n_workers)
     if not specs:
         raise ValueError(f"no run fits the time budget of {hours:g} h: raise --hours")
+    specs, _ = upgrade_records(specs, _longer_records(
+        out_dir, lengths, st_values, seeds, overrides, f0_factor, f0_target, t_record, t_skip,
+        budget_bytes), hours, n_workers)
     out_dir = os.fspath(out_dir)
     os.makedirs(out_dir, exist_ok=True)
     wall0 = _time.perf_counter()

@@ -95,7 +95,10 @@ def test_planned_vc_follows_the_measured_coarsening_conservatively():
 
 
 def test_plan_of_the_whole_study_fits_the_budget_up_to_1280(tmp_path):
-    plan = pipe_length_plan(tmp_path, lengths=[80, 160, 320, 640, 1280, 2560], seeds=3)
+    # the minimum records (f0 <= f_c / 4) alone: no longer record where time allows
+    plan = pipe_length_plan(tmp_path, lengths=[80, 160, 320, 640, 1280, 2560], seeds=3,
+                            f0_target=4.0)
+    assert plan["upgraded"] == []
     rows = {(r["st"], r["lz"]): r for r in plan["rows"]}
     assert len(rows) == 12
     for (st, lz), r in rows.items():
@@ -151,6 +154,37 @@ def test_time_budget_leaves_out_the_costliest_cells_and_says_so(tmp_path):
     assert costliest_kept < min(d["s_per_run"] for d in dropped.values())
     with pytest.raises(ValueError, match="hours must be a positive"):
         fit_time_budget(specs, 0.0, 2)
+
+
+def test_records_for_f_c_over_8_where_the_hour_allows_cheapest_first(tmp_path):
+    from granviz.studies.pipe_length import plan_markdown, run_cost_s, upgrade_records
+    plan = pipe_length_plan(tmp_path, lengths=[80, 160, 320, 640, 1280], seeds=3, hours=1.0)
+    rows = {r["key"]: r for r in plan["rows"]}
+    # 1280 is left out; 80-320 take f0 <= f_c / 8; at 640 the longer records would
+    # not fit the hour (St' = 10 alone adds 3 x 0.12 h of the slowest cost)
+    assert plan["over_time"] == ["st100_lz1280", "st10_lz1280"]
+    assert plan["upgraded"] == sorted(f"st{st}_lz{lz}" for st in (10, 100)
+                                      for lz in (80, 160, 320))
+    for key, r in rows.items():
+        assert r["f0_factor"] == (8.0 if key in plan["upgraded"] else 4.0)
+        assert r["f_c_over_f0_planned"] >= r["f0_factor"] - 1e-9
+    assert plan["wall_s"][1] <= 3600.0
+    assert "| 8 |" in plan_markdown(plan) and "f0 <= f_c /" in plan_markdown(plan)
+    # with no time budget every cell whose longer file fits takes it
+    free = pipe_length_plan(tmp_path, lengths=[80, 640], seeds=1)
+    assert free["upgraded"] == ["st100_lz640", "st100_lz80", "st10_lz640", "st10_lz80"]
+    # cheapest extra first: with room for one more cell, the cheaper 640 cell wins
+    specs4 = pipe_length_specs(tmp_path, lengths=[640], seeds=1)
+    specs8 = pipe_length_specs(tmp_path, lengths=[640], seeds=1, f0_factor=8.0)
+    extra = {s.key: run_cost_s(t)[1] - run_cost_s(s)[1] for s, t in zip(specs4, specs8)}
+    base = max(run_cost_s(s)[1] for s in specs4)
+    room = (base + min(extra.values()) + 1.0) / 3600.0  # one worker each: the longest run
+    kept, up = upgrade_records(specs4, specs8, room, 2)
+    assert up == [min(extra, key=extra.get).rsplit("_seed", 1)[0]]
+    assert [s.t_end for s in kept] == [
+        (t if s.key == min(extra, key=extra.get) else s).t_end for s, t in zip(specs4, specs8)]
+    with pytest.raises(ValueError, match=r"f0_target must be a number >= f0_factor \(4\)"):
+        pipe_length_plan(tmp_path, lengths=[80], seeds=1, f0_target=2.0)
 
 
 def test_plan_bad_input(tmp_path):
