@@ -326,7 +326,8 @@ def knee_verdict(lz, log10_f_k, log10_f_k_err, n_long=3, z=2.0, x_name="Lz"):
     sl, sel = longfit["slope"], longfit["slope_err"]
     if abs(s + 1) <= z * se and abs(s) > z * se and abs(sl) > z * sel:
         out["verdict"] = "periodicity"
-        out["reason"] = (f"slope {s:.2f} +- {se:.2f} over {x_name} {lz[0]:.4g}-{lz[-1]:.4g} is -1 within "
+        out["reason"] = (f"slope {s:.2f} +- {se:.2f} over {x_name} {lz[0]:.4g}-{lz[-1]:.4g} "
+                         "is -1 within "
                          f"{z:g} errors and not 0; over the longest {k}: {sl:.2f} +- {sel:.2f}")
     elif abs(sl) <= z * sel and abs(sl + 1) > z * sel:
         ee = np.where(np.isfinite(e[-k:]) & (e[-k:] > 0), e[-k:], np.nan)
@@ -338,7 +339,8 @@ def knee_verdict(lz, log10_f_k, log10_f_k_err, n_long=3, z=2.0, x_name="Lz"):
             m = float(y[-k:].mean())
             me = float(np.std(y[-k:], ddof=1) / math.sqrt(k))
         out.update(verdict="intrinsic", settled_log10_f_k=m, settled_log10_f_k_err=me)
-        out["reason"] = (f"slope over the longest {k} lengths ({x_name} {lz[-k]:.4g}-{lz[-1]:.4g}) is "
+        out["reason"] = (f"slope over the longest {k} lengths "
+                         f"({x_name} {lz[-k]:.4g}-{lz[-1]:.4g}) is "
                          f"{sl:.2f} +- {sel:.2f}: 0 within {z:g} errors and not -1")
     else:
         out["reason"] = (f"slope {s:.2f} +- {se:.2f} (all), {sl:.2f} +- {sel:.2f} (longest {k}): "

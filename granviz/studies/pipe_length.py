@@ -617,7 +617,8 @@ def analyze_pipe_run(path, t_skip=T_SKIP, max_kymo_rows=16384):
         U0/a), ``log10_knee`` (U0/a), ``log10_knee_over_f0``, ``log10_knee_scaled``
         (log10 of f_k Lz / V_c), ``log10_peak`` (U0/a) and ``peak_scaled``
         (f_peak Lz / V_c) of the spectrum's maximum below f_s, ``bands``,
-        ``bands_per_80a``, ``kymo_stride`` (samples between the kymograph rows used), ``kymograph_every`` (samples
+        ``bands_per_80a``, ``kymo_stride`` (samples between the kymograph rows used),
+        ``kymograph_every`` (samples
         between stored rows), ``position_every`` (samples between frames),
         ``projected_bytes`` (the file's layout, 0 if not recorded),
         ``spectrum_f`` (U0/a), ``spectrum_S`` (log-binned), ``transient``,
@@ -1192,7 +1193,8 @@ def plan_markdown(plan):
     """The plan of :func:`pipe_length_plan` as Markdown (printed by ``--plan``)."""
     st = plan["settings"]
     lines = ["# Pipe-length study: plan (nothing run)", "",
-             (f"Record: f0 <= f_c / {st['f0_factor']:g} (f_c / {st.get('f0_target') or st['f0_factor']:g} "
+             (f"Record: f0 <= f_c / {st['f0_factor']:g} "
+              f"(f_c / {st.get('f0_target') or st['f0_factor']:g} "
               "for the cells the time budget still allows, cheapest first: the column "
               "'f0 <= f_c /') with f_c = V_c / Lz from a conservative "
              "V_c per Lz (the slowest seed measured at the longest measured length up to Lz, "

@@ -136,7 +136,8 @@ def test_time_budget_leaves_out_the_costliest_cells_and_says_so(tmp_path):
     over = ["st100_lz1280", "st10_lz1280"]
     assert plan["over_time"] == over
     assert plan["wall_s"][1] <= 3600.0
-    assert "St' = 10, Lz = 1280" in plan["time_note"] and "St' = 100, Lz = 1280" in plan["time_note"]
+    note = plan["time_note"]
+    assert "St' = 10, Lz = 1280" in note and "St' = 100, Lz = 1280" in note
     assert "Lz = 640" not in plan["time_note"]
     rows = {r["key"]: r for r in plan["rows"]}
     assert rows["st10_lz1280"]["over_time"] and not rows["st100_lz640"]["over_time"]
