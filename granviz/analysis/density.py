@@ -9,7 +9,9 @@ two pictures; this module computes the parts that live in real space:
   z against time;
 - :func:`mean_settling_speed` -- V-bar, the mean downward particle speed;
 - :func:`cluster_speed` -- V_c, the downward speed of the density pattern,
-  from the cross-correlation of kymograph rows.
+  from the cross-correlation of kymograph rows;
+- :func:`dominant_mode` -- the pattern's strongest spatial Fourier mode along
+  the periodic pipe (m plugs evenly spaced give m), and its spacing.
 
 Everything is plain numpy; nothing here depends on :mod:`sim`.  Units follow
 the project: lengths in sphere radii a, velocities in U0, times in a/U0.
@@ -45,6 +47,7 @@ __all__ = [
     "cluster_speed",
     "cluster_speed_detail",
     "cap_fraction_below",
+    "dominant_mode",
 ]
 
 RULES = ("count", "volume")
@@ -450,3 +453,59 @@ def smooth_kymograph(kymo, dz, vc_bin):
     for k in range(width):
         out += np.roll(kymo, k - width // 2, axis=1)
     return out
+
+
+def dominant_mode(kymo, dz, height=4.0):
+    """The strongest spatial Fourier mode of a kymograph along the periodic z.
+
+    Each row, smoothed over ``height`` (:func:`smooth_kymograph`) and with its
+    mean removed, is Fourier transformed along z; the power of mode m (m
+    wavelengths in the cell, Lz = n_bins dz) is averaged over rows and m* is
+    the mode m >= 1 of the largest mean power.  A pattern of m evenly spaced
+    plugs drifting at V_c gives m* = m (uneven plugs: the spacing that
+    dominates, e.g. two plugs 100 a apart in 400 a give 4).  A pattern
+    that drifts unchanged passes a fixed slab with the same spectrum in
+    time at f = m V_c / Lz, so m* V_c / Lz is the strongest tooth of the
+    slab spectrum's comb; its spacing Lz / m* is a division of the period
+    where m* stays fixed as Lz grows and an intrinsic distance where Lz / m*
+    does.
+
+    Parameters
+    ----------
+    kymo : array_like, shape (T, n_bins)
+        Density along z (periodic) against time, T >= 1, n_bins >= 4.
+    dz : float
+        Bin width, a (> 0).
+    height : float
+        Smoothing height, a (> 0): the single spheres' grain is left out.
+
+    Returns
+    -------
+    m : int
+        The strongest mode, 1 <= m <= n_bins // 2.
+    spacing : float
+        Lz / m, a.
+    share : float
+        Its share of the mean power of all modes m >= 1 (1 for a pure
+        sinusoid).
+
+    Raises
+    ------
+    ValueError
+        A kymograph of the wrong shape, non-finite values, or a pattern with
+        no density variation along z.
+    """
+    k = np.asarray(kymo, dtype=float)
+    if k.ndim != 2 or k.shape[0] < 1 or k.shape[1] < 4:
+        raise ValueError(f"kymo must be (T, n_bins) with n_bins >= 4, got shape {k.shape}")
+    if not np.all(np.isfinite(k)):
+        raise ValueError("kymo has non-finite values")
+    step = positive_float(dz, "dz")
+    sm = smooth_kymograph(k, step, height)
+    sm = sm - sm.mean(axis=1, keepdims=True)
+    power = np.mean(np.abs(np.fft.rfft(sm, axis=1)[:, 1:k.shape[1] // 2 + 1]) ** 2, axis=0)
+    total = float(power.sum())
+    if not total > 0.0:
+        raise ValueError("kymo has no density variation along z")
+    m = int(np.argmax(power)) + 1
+    return m, k.shape[1] * step / m, float(power[m - 1] / total)

@@ -68,7 +68,9 @@ def add_arguments(p):
                    help="run nothing: print the planned runs, their record lengths, storage "
                         "intervals, projected file sizes and estimated wall time")
     p.add_argument("--report-only", action="store_true",
-                   help="run nothing: analyse the finished run files in --out, list the missing")
+                   help="run nothing: analyse the finished run files in --out (each with at "
+                        "least the record of --f0-factor, also of cells --hours leaves out), "
+                        "list the missing")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 

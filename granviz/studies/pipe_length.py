@@ -53,6 +53,15 @@ band is a maximal periodic run of dense bins at least 4 a long.  The
 bands per row are averaged over rows; the study reports them per pipe
 and per 80 a of pipe (comparable across Lz).
 
+Plugs.  Once the clusters coarsen into plugs the slab spectrum is a comb
+at V_c / Lz and its harmonics, and its strongest tooth is the rate at which
+plugs pass a slab.  The kymograph's strongest spatial mode m*
+(:func:`granviz.analysis.density.dominant_mode`; m evenly spaced plugs give
+m) measures that directly: the pattern passes a slab at m* V_c / Lz, with
+spacing Lz / m*.  The same test against the return time reads it: slope -1
+(m* fixed as Lz grows, the period holds a fixed number of plugs) or slope 0
+(Lz / m* fixed, an intrinsic distance between plugs).
+
 Over seeds.  Every quantity of a (St', Lz) cell is the mean and standard
 error over seeds (:func:`granviz.paper.table2.seed_stat`); the knee's error
 is the standard error of log10 f_k over seeds (not a bootstrap).
@@ -161,7 +170,8 @@ N_SPECTRUM_POINTS = 60
 
 CELL_QUANTITIES = ("V_bar", "V_c", "V_c_over_V_bar", "alpha", "f_c_over_f0", "f_s_over_f0",
                    "bands", "bands_per_80a", "log10_knee", "log10_knee_over_f0",
-                   "log10_knee_scaled", "log10_peak", "peak_scaled", "knee_a_lo", "knee_a_hi",
+                   "log10_knee_scaled", "log10_peak", "peak_scaled", "plug_mode",
+                   "plug_spacing", "log10_comb", "knee_a_lo", "knee_a_hi",
                    "collisions_per_sample",
                    "capped_fraction")
 
@@ -617,7 +627,11 @@ def analyze_pipe_run(path, t_skip=T_SKIP, max_kymo_rows=16384):
         U0/a), ``log10_knee`` (U0/a), ``log10_knee_over_f0``, ``log10_knee_scaled``
         (log10 of f_k Lz / V_c), ``log10_peak`` (U0/a) and ``peak_scaled``
         (f_peak Lz / V_c) of the spectrum's maximum below f_s, ``bands``,
-        ``bands_per_80a``, ``kymo_stride`` (samples between the kymograph rows used),
+        ``bands_per_80a``, ``plug_mode`` (m*, the kymograph's strongest
+        spatial mode, :func:`granviz.analysis.density.dominant_mode`),
+        ``plug_spacing`` (Lz / m*, a), ``plug_mode_share``, ``log10_comb``
+        (log10 of m* V_c / Lz, U0/a: the frequency at which that pattern passes
+        a slab), ``kymo_stride`` (samples between the kymograph rows used),
         ``kymograph_every`` (samples
         between stored rows), ``position_every`` (samples between frames),
         ``projected_bytes`` (the file's layout, 0 if not recorded),
@@ -626,7 +640,7 @@ def analyze_pipe_run(path, t_skip=T_SKIP, max_kymo_rows=16384):
         of the whole run whose steps all reached the collision sweep's event cap,
         50 N + 1000 per step), ``note``.
     """
-    from granviz.analysis.density import cluster_speed, smooth_kymograph
+    from granviz.analysis.density import cluster_speed, dominant_mode, smooth_kymograph
     from granviz.analysis.knee import fit_knee
     from granviz.analysis.spectra import fit_alpha, slab_spectrum
     from granviz.paper.table2 import transient_time
@@ -692,6 +706,11 @@ def analyze_pipe_run(path, t_skip=T_SKIP, max_kymo_rows=16384):
     except ValueError:
         tr = math.nan
     bands = count_bands(kymo, dz=dz)
+    try:
+        mode, spacing, mode_share = dominant_mode(kymo, dz, slab_h)
+    except ValueError as exc:
+        mode, spacing, mode_share = math.nan, math.nan, math.nan
+        notes.append(f"plug mode: {exc}")
     sf, sS = _log_binned(f, S)
     # the collision sweep stops a step at 50 N + 1000 contact events (sim.simulation);
     # a sample whose steps all reached it is a jammed, chattering configuration
@@ -713,6 +732,9 @@ def analyze_pipe_run(path, t_skip=T_SKIP, max_kymo_rows=16384):
             "knee_a_lo": knee.get("a_lo", math.nan), "knee_a_hi": knee.get("a_hi", math.nan),
             "knee_at_edge": bool(knee.get("at_edge", False)),
             "bands": bands, "bands_per_80a": bands * 80.0 / lz,
+            "plug_mode": mode, "plug_spacing": spacing, "plug_mode_share": mode_share,
+            "log10_comb": (math.log10(mode * v_c / lz) if v_c > 0 and mode > 0
+                           else math.nan),
             "kymo_stride": int(k_every * stride), "kymograph_every": int(k_every),
             "position_every": int(sm["position_every"]),
             "projected_bytes": int(sm.get("projected_bytes", 0)),
@@ -815,6 +837,12 @@ def summarize_pipe_length(runs, z=2.0):
                  against_lz=knee_verdict(lz, y, e, z=z),
                  peak=on_return(_nan([c["log10_peak"]["mean"] for c in cs]),
                                 _nan([c["log10_peak"]["err"] for c in cs])),
+                 comb=on_return(_nan([c["log10_comb"]["mean"] for c in cs]),
+                                _nan([c["log10_comb"]["err"] for c in cs])),
+                 mode_by_seed={f"{c['lz']:g}": [
+                     int(r["plug_mode"]) for r in runs
+                     if float(r["st"]) == st and float(r["lz"]) == c["lz"]
+                     and _finite(r.get("plug_mode"))] for c in cs},
                  peak_scaled_by_seed={f"{c['lz']:g}": [
                      r["peak_scaled"] for r in runs
                      if float(r["st"]) == st and float(r["lz"]) == c["lz"]
@@ -845,7 +873,7 @@ def _fmt(stat, spec=".3g"):
 
 def _meaning(verdicts):
     """What the verdicts mean for Table II (one paragraph): the knees', then the
-    spectral maximum's where that says otherwise."""
+    spectral maximum's where that says otherwise, then the plugs' spacing."""
     text = _meaning_of({k: v["verdict"] for k, v in verdicts.items()})
     peaks = {k: v["peak"]["verdict"] for k, v in verdicts.items() if v.get("peak")}
     if peaks and len(peaks) == len(verdicts) and set(peaks.values()) == {"periodicity"} and any(
@@ -853,6 +881,16 @@ def _meaning(verdicts):
         text += (" The spectrum's maximum below f_s, which needs no model, follows the "
                  "return frequency V_c / Lz at every St' (periodicity): "
                  + _meaning_of(peaks))
+    for k, v in verdicts.items():
+        comb = (v.get("comb") or {}).get("verdict")
+        if comb == "intrinsic":
+            text += (f" At St' = {k} the plugs keep a distance of their own as the pipe "
+                     "grows (their number m* grows with Lz, so m* V_c / Lz settles): in a "
+                     "pipe longer than that distance the low-frequency end is the plugs' "
+                     "passing rate, not the period.")
+        elif comb == "periodicity":
+            text += (f" At St' = {k} the pipe holds the same number of plugs at every "
+                     "length (m* V_c / Lz follows the return frequency).")
     return text
 
 
@@ -899,7 +937,8 @@ def pipe_length_markdown(summary):
     if s.get("accuracy_note"):
         lines += [s["accuracy_note"], ""]
     cols = ["St'", "Lz", "N", "seeds", "record (a/U0)", "V-bar", "V_c", "f_c/f0", "f_s/f0",
-            "alpha", "bands / 80 a", "knee f_k (U0/a)", "f_k/f0", "f_k Lz/V_c", "slopes lo/hi",
+            "alpha", "bands / 80 a", "plugs m* (Lz / m*, a)", "knee f_k (U0/a)", "f_k/f0",
+            "f_k Lz/V_c", "slopes lo/hi",
             "wall s / run", "file MB", "event-capped samples"]
     lines += ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for c in summary["cells"]:
@@ -916,7 +955,9 @@ def pipe_length_markdown(summary):
             _tag(c["st"]), f"{c['lz']:g}", str(c["n"]), str(c["n_seeds"]),
             f"{c['t_record']:.0f}", _fmt(c["V_bar"]), _fmt(c["V_c"]),
             _fmt(c["f_c_over_f0"], ".2f"), _fmt(c["f_s_over_f0"], ".0f"),
-            _fmt(c["alpha"], ".2f"), _fmt(c["bands_per_80a"], ".2f"), fk, p(lo), p(sc),
+            _fmt(c["alpha"], ".2f"), _fmt(c["bands_per_80a"], ".2f"),
+            f"{_fmt(c['plug_mode'], '.2g')} ({_fmt(c['plug_spacing'], '.3g')})", fk, p(lo),
+            p(sc),
             f"{_fmt(c['knee_a_lo'], '.2f')} / {_fmt(c['knee_a_hi'], '.2f')}",
             "-" if c.get("wall_time_s") is None else f"{c['wall_time_s']:.0f}",
             f"{c.get('file_bytes', 0) / 1e6:.0f}", _fmt(c["capped_fraction"], ".2f")]) + " |")
@@ -944,7 +985,9 @@ def pipe_length_markdown(summary):
                "period sets the knee; 0 over the longest lengths: an intrinsic scale), and "
                "against Lz itself; then every seed's f_k Lz / V_c (1 at the return frequency, "
                "2, 3 ... at its harmonics); then the same for the frequency of the "
-               "spectrum's maximum below f_s, which needs no model."), ""]
+               "spectrum's maximum below f_s, which needs no model, and for the rate m* V_c / "
+               "Lz at which the kymograph's strongest spatial mode (m* plugs) passes a slab."),
+              ""]
     for st, v in summary["verdicts"].items():
         lines.append(f"- St' = {st}: **{v['verdict']}** ({v['reason']}).")
         vl = v.get("against_lz")
@@ -955,15 +998,10 @@ def pipe_length_markdown(summary):
             lines.append("  - f_k Lz / V_c by seed: " + "; ".join(
                 f"Lz = {L}: " + (", ".join(f"{x:.2f}" for x in xs) if xs else "none resolved")
                 for L, xs in by.items()) + ".")
-        vp = v.get("peak")
-        if vp is not None:
-            lines.append(f"  - the spectrum's maximum below f_s, against Lz / V_c: "
-                         f"{vp['verdict']} ({vp['reason']}).")
-        bp = v.get("peak_scaled_by_seed")
-        if bp:
-            lines.append("  - f_peak Lz / V_c by seed: " + "; ".join(
-                f"Lz = {L}: " + ", ".join(f"{x:.2f}" for x in xs) for L, xs in bp.items()
-                if xs) + ".")
+        lines += _model_free_lines(v, "peak", "the spectrum's maximum below f_s",
+                                   "peak_scaled_by_seed", "f_peak Lz / V_c", "{:.2f}")
+        lines += _model_free_lines(v, "comb", "the plugs' passing rate m* V_c / Lz",
+                                   "mode_by_seed", "m*", "{}")
     lines += ["", "## What it means for Table II", "", _meaning(summary["verdicts"]), ""]
     if summary.get("failed"):
         lines += ["Failed runs: " + "; ".join(f"{k}: {v}" for k, v in summary["failed"].items()),
@@ -973,6 +1011,20 @@ def pipe_length_markdown(summary):
     if summary.get("not_run_note"):
         lines += [summary["not_run_note"], ""]
     return "\n".join(lines)
+
+
+def _model_free_lines(v, key, what, by_key, by_name, spec):
+    """The verdict line of one model-free measure and its values by seed."""
+    out = []
+    vk = v.get(key)
+    if vk is not None:
+        out.append(f"  - {what}, against Lz / V_c: {vk['verdict']} ({vk['reason']}).")
+    by = v.get(by_key)
+    if by:
+        out.append(f"  - {by_name} by seed: " + "; ".join(
+            f"Lz = {L}: " + ", ".join(spec.format(x) for x in xs) for L, xs in by.items()
+            if xs) + ".")
+    return out
 
 
 def spectra_figure(summary):
@@ -1008,9 +1060,10 @@ def spectra_figure(summary):
 
 
 def knee_figure(summary):
-    """The knee f_k (U0/a, mean over seeds) and each seed's spectral maximum
-    against the return time T_r = Lz / V_c per St'; the dashed line is the
-    return frequency f = 1 / T_r itself (no fit)."""
+    """The knee f_k (U0/a, mean over seeds), each seed's spectral maximum and
+    each seed's plug passing rate m* / T_r against the return time T_r = Lz /
+    V_c per St'; the dashed line is the return frequency f = 1 / T_r itself
+    (no fit)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -1038,6 +1091,13 @@ def knee_figure(summary):
                     color=line[0].get_color(),
                     label=f"St' = {st}: spectral maximum, each seed "
                           f"({v['peak']['verdict'] if v.get('peak') else '-'})")
+        bm = v.get("mode_by_seed") or {}
+        mx = [t for t, L in zip(x, v["lz"]) for _ in bm.get(f"{L:g}", [])]
+        my = [m / t for t, L in zip(x, v["lz"]) for m in bm.get(f"{L:g}", [])]
+        if mx:  # each seed's plug passing rate m* V_c / Lz = m* / T_r
+            ax.plot(mx, my, ls="none", marker="x", ms=6, color=line[0].get_color(),
+                    label=f"St' = {st}: plugs passing, m* / T_r, each seed "
+                          f"({v['comb']['verdict'] if v.get('comb') else '-'})")
     if span:
         t = np.array([min(span) / 1.3, max(span) * 1.3])
         ax.plot(t, 1.0 / t, ls="--", lw=0.8, color="grey", label="return frequency V_c / Lz")
@@ -1272,11 +1332,15 @@ def report_finished(out_dir, lengths=DEFAULT_LENGTHS, st_values=DEFAULT_ST, seed
                     hours=None, n_workers=2, f0_target=8.0):
     """Analyse the finished run files of the study in ``out_dir`` (no simulation).
 
-    The runs of :func:`pipe_length_specs` whose complete file is present and
-    reaches its end time are analysed in this process; the others are listed
-    under ``missing`` in the summary, but for the cells :func:`fit_time_budget`
-    leaves out for ``hours`` on ``n_workers`` (``not_run``).  Writes the
-    outputs (:func:`write_outputs`).
+    Every run of :func:`pipe_length_specs` whose complete file is present
+    with at least the minimum record (f0 <= f_c / ``f0_factor``) is analysed
+    in this process, also where the plan gives it a longer record
+    (``f0_target``) or the time budget leaves its cell out (a cell run
+    before, or on its own with ``--no-time-budget``); what it analyses is the
+    file's own record.  The other runs are listed under ``missing``, but for
+    the cells :func:`fit_time_budget` leaves out for ``hours`` on
+    ``n_workers`` with no run analysed (``not_run``).  Writes the outputs
+    (:func:`write_outputs`).
 
     Returns
     -------
@@ -1290,17 +1354,32 @@ def report_finished(out_dir, lengths=DEFAULT_LENGTHS, st_values=DEFAULT_ST, seed
     specs, _ = upgrade_records(specs, _longer_records(
         out_dir, lengths, st_values, seeds, overrides, f0_factor, f0_target, t_record, t_skip,
         budget_bytes), hours, n_workers)
+    planned = {s.key: s for s in specs}
+    base = pipe_length_specs(out_dir, lengths, st_values, seeds, overrides, f0_factor,
+                             t_record, t_skip, budget_bytes=budget_bytes)
     runs = []
-    for s in specs:
+    for b in base:
+        s = planned.get(b.key, b)
         st = file_state(s.path) if os.path.exists(s.path) else None
-        if st is None or st[0] != s.params or not st[1] or st[2] < s.t_end - 1e-9:
+        # the minimum record is b's: a file extended towards f0_target, or one of a
+        # cell the budget now leaves out, counts once it is finished that far
+        if st is None or st[0] != s.params or not st[1] or st[2] < b.t_end - 1e-9:
             continue
         r = {"key": s.key, "st": s.st, "lz": s.lz, "seed": s.seed, "status": "skipped",
              "file_bytes": os.path.getsize(s.path)}
         r.update(analyze_pipe_run(s.path, t_skip=s.t_skip))
         runs.append(r)
-    summary = _finish_summary(runs, specs, lengths, st_values, seeds, f0_factor, t_skip,
-                              t_record, hydro_label, accuracy_note, z, wall0)
+    summary = _finish_summary(runs, specs or base, lengths, st_values, seeds, f0_factor,
+                              t_skip, t_record, hydro_label, accuracy_note, z, wall0)
+    if not specs:
+        summary["missing"] = []  # every cell is left out: over_time lists them
+    seen = {f"st{_tag(r['st'])}_lz{r['lz']:g}" for r in runs}
+    done = {r["key"] for r in runs}
+    for key, cell in over_time.items():
+        if key in seen:  # a left-out cell with runs: its absent seeds are missing
+            summary["missing"] += [f"{key}_seed{k}" for k in range(int(seeds))
+                                   if f"{key}_seed{k}" not in done]
+    over_time = {k: v for k, v in over_time.items() if k not in seen}
     summary["not_run"] = over_time
     summary["not_run_note"] = _time_note(over_time, hours, n_workers) if hours else ""
     summary["failed"] = {}

@@ -7,7 +7,8 @@ import pytest
 from scipy import integrate
 
 from granviz.analysis.density import (cap_fraction_below, cluster_speed, cluster_speed_detail,
-                             kymograph, mean_settling_speed, slab_density)
+                                      dominant_mode, kymograph, mean_settling_speed,
+                                      slab_density)
 
 LZ = 80.0
 DT = 0.3
@@ -202,3 +203,56 @@ def test_cluster_speed_of_uniform_state_is_nan():
 def test_cluster_speed_bad_input(kwargs, word):
     with pytest.raises(ValueError, match=word):
         cluster_speed(**kwargs)
+
+
+def _plugs(lz, centres, t, v, width=10.0, n_rows=40):
+    """Kymograph rows (1 a bins) of plugs of width ``width`` a drifting down at v."""
+    z = np.arange(lz) + 0.5
+    rows = []
+    for k in range(n_rows):
+        row = np.full(lz, 0.2)
+        for c in centres:
+            d = (z - (c - v * t * k)) % lz
+            d = np.minimum(d, lz - d)
+            row += np.exp(-0.5 * (d / (width / 2)) ** 2)
+        rows.append(row)
+    return np.array(rows)
+
+
+@pytest.mark.parametrize("lz, centres, m", [
+    (320, [40.0, 147.0, 253.0], 3),  # three plugs 106-107 a apart
+    (1280, [100.0 + 320.0 * i for i in range(4)], 4),
+    (640, [200.0], 1),  # one plug: the period
+])
+def test_dominant_mode_counts_evenly_spaced_plugs(lz, centres, m):
+    kymo = _plugs(lz, centres, t=3.0, v=0.1)
+    got, spacing, share = dominant_mode(kymo, 1.0, 4.0)
+    assert got == m
+    assert spacing == pytest.approx(lz / m)
+    # narrow plugs spread their power over m, 2m, 3m ...
+    assert 0.0 < share < 0.5
+
+
+def test_dominant_mode_of_a_sinusoid_holds_all_the_power():
+    z = np.arange(200) + 0.5
+    kymo = np.array([1.0 + 0.5 * np.cos(2 * np.pi * 5 * (z + 0.3 * k) / 200) for k in range(8)])
+    m, spacing, share = dominant_mode(kymo, 1.0, 4.0)
+    assert (m, spacing) == (5, 40.0) and share == pytest.approx(1.0)
+
+
+def test_dominant_mode_of_two_close_plugs_is_their_distance():
+    # two plugs 100 a apart in 400 a: |1 + exp(2 pi i m / 4)|^2 is largest at m = 4,
+    # the pattern a slab sees most strongly is a plug every 100 a
+    kymo = _plugs(400, [100.0, 200.0], t=1.0, v=0.1)
+    m, spacing, _ = dominant_mode(kymo, 1.0, 4.0)
+    assert m == 4 and spacing == 100.0
+
+
+@pytest.mark.parametrize("kymo, word", [
+    (np.ones(10), "n_bins"),
+    (np.full((3, 40), np.nan), "non-finite"),
+    (np.full((3, 40), 0.5), "no density variation"),
+])
+def test_dominant_mode_bad_input(kymo, word):
+    with pytest.raises(ValueError, match=word):
+        dominant_mode(kymo, 1.0)

@@ -283,6 +283,31 @@ def test_a_knee_at_the_return_frequency_is_the_period_when_v_c_falls_with_lz():
             "period") in md
 
 
+def test_the_plugs_passing_rate_tells_a_fixed_spacing_from_the_period():
+    # St' = 10: from Lz = 320 on, one plug every 320 a (m* = Lz / 320), so the
+    # rate m* V_c / Lz settles at V_c / 320; St' = 100: one pattern per period
+    runs = []
+    for lz in [80.0, 160.0, 320.0, 640.0, 1280.0]:
+        for seed, o in enumerate([-0.02, 0.0, 0.02]):
+            for st, m in ((10.0, max(1, int(lz // 320))), (100.0, 1)):
+                r = _run(st, lz, seed, math.log10(0.1 / lz))
+                r["plug_mode"], r["plug_spacing"] = m, lz / m
+                r["log10_comb"] = math.log10(m * 0.1 / lz) + o
+                runs.append(r)
+    s = summarize_pipe_length(runs)
+    v10, v100 = s["verdicts"]["10"], s["verdicts"]["100"]
+    assert v10["comb"]["verdict"] == "intrinsic" and v100["comb"]["verdict"] == "periodicity"
+    assert v10["mode_by_seed"]["1280"] == [4, 4, 4] and v100["mode_by_seed"]["1280"] == [1, 1, 1]
+    c = [c for c in s["cells"] if c["st"] == 10.0 and c["lz"] == 1280.0][0]
+    assert c["plug_spacing"]["mean"] == 320.0 and c["plug_mode"]["mean"] == 4.0
+    md = pipe_length_markdown(s)
+    assert "m* by seed: Lz = 80: 1, 1, 1; Lz = 160: 1, 1, 1; Lz = 320: 1, 1, 1; " \
+        "Lz = 640: 2, 2, 2; Lz = 1280: 4, 4, 4." in md
+    assert "| 4 ± 0 (320 ± 0) |" in md
+    assert "At St' = 10 the plugs keep a distance of their own" in md
+    assert "At St' = 100 the pipe holds the same number of plugs at every length" in md
+
+
 def test_knees_on_the_range_edge_do_not_enter_the_verdict():
     # at the three longest lengths every seed's knee is on the lowest allowed point:
     # bounds that move as 1/Lz only because the record does
@@ -337,6 +362,10 @@ def test_whole_command_on_tiny_pipes(tmp_path, capsys):
         f0 = 1.0 / r["t_record"]
         assert f0 * (1 - 1e-9) <= 10 ** r["log10_peak"] <= r["f_s_over_f0"] * f0 * (1 + 1e-9)
         assert r["peak_scaled"] == pytest.approx(10 ** r["log10_peak"] * r["lz"] / r["V_c"])
+        assert 1 <= r["plug_mode"] <= r["lz"] / 2
+        assert r["plug_spacing"] == pytest.approx(r["lz"] / r["plug_mode"])
+        assert r["log10_comb"] == pytest.approx(
+            math.log10(r["plug_mode"] * r["V_c"] / r["lz"]))
         assert r["capped_fraction"] == 0.0 and r["collisions_per_sample"] < 50
     for c in summ["cells"]:
         assert c["n_seeds"] == 2 and c["log10_knee"]["err"] is not None
@@ -367,6 +396,15 @@ def test_whole_command_on_tiny_pipes(tmp_path, capsys):
     summ3 = json.loads((out / "pipe_length.json").read_text())
     assert len(summ3["runs"]) == 4 and summ3["missing"] == ["st10_lz56_seed0", "st10_lz56_seed1"]
     assert summ3["cells"][0]["log10_knee"] == summ2["cells"][0]["log10_knee"]
+    # a budget that now leaves every cell out: their finished runs are still analysed,
+    # and the cell without runs is the one listed as left out
+    assert cli.main(["study", "pipe-length", "--out", str(out), "--report-only", "--hours",
+                     "1e-9"] + TINY[:1] + ["40", "48", "56"] + TINY[3:]) == 0
+    capsys.readouterr()
+    summ4 = json.loads((out / "pipe_length.json").read_text())
+    assert len(summ4["runs"]) == 4 and sorted(summ4["not_run"]) == ["st10_lz56"]
+    assert summ4["missing"] == []
+    assert summ4["cells"][1]["log10_knee"] == summ2["cells"][1]["log10_knee"]
 
 
 def test_command_bad_input(tmp_path, capsys):
