@@ -1067,7 +1067,7 @@ def knee_figure(summary):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(5.5, 4), dpi=100, layout="constrained")
+    fig = Figure(figsize=(8.5, 4), dpi=100, layout="constrained")
     FigureCanvasAgg(fig)
     ax = fig.subplots()
     span = []
@@ -1108,7 +1108,7 @@ def knee_figure(summary):
     ax.set_xlabel("return time Lz / V_c (a/U0)")
     ax.set_ylabel("frequency (U0/a)")
     ax.set_title("low-frequency end against the return time")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0))  # off the points
     return fig
 
 
