@@ -81,6 +81,11 @@ def atomic_write(path, data, binary=False):
         raise
 
 
+def _total_threads(dask_scheduler):
+    """Worker threads a scheduler has now (run on it by ``client.run_on_scheduler``)."""
+    return sum(ws.nthreads for ws in dask_scheduler.workers.values())
+
+
 def run_tasks(tasks, *, scheduler=None, n_workers=None, retries=3, progress=True,
               on_submit=None):
     """Run ``tasks`` on Dask and collect their results.
@@ -99,8 +104,14 @@ def run_tasks(tasks, *, scheduler=None, n_workers=None, retries=3, progress=True
     progress : bool
         A tqdm bar over the tasks on stderr.
     on_submit : callable, optional
-        ``on_submit(client, futures)`` once every task is submitted (tests
-        kill a worker from there).
+        ``on_submit(client, futures)`` once the first tasks are submitted
+        (tests kill a worker from there).
+
+    Tasks go to the scheduler no faster than its workers' threads free up
+    (one per thread, the rest as each task ends, in the order of
+    ``tasks``). Submitted all at once, runs of distinct keys (each its own
+    Dask task group, with no duration known) were all assigned to one of two
+    workers, and the other stayed idle for the rest of a study.
 
     Returns
     -------
@@ -142,7 +153,19 @@ def run_tasks(tasks, *, scheduler=None, n_workers=None, retries=3, progress=True
                 return client.submit(fn, *args, key=f"{key}-try{attempts[key]}", pure=False,
                                      retries=retries)
 
-            futures = {submit(k): k for k in tasks}
+            queue = list(tasks)
+
+            if cluster is not None:
+                client.wait_for_workers(n_workers, timeout=60)
+
+            def slots():
+                # the scheduler's own count (the client's copy of it lags)
+                return max(1, client.run_on_scheduler(_total_threads))
+
+            futures = {}
+            for k in queue[:slots()]:
+                futures[submit(k)] = k
+            queue = queue[len(futures):]
             if on_submit is not None:
                 on_submit(client, list(futures))
             bar = tqdm(total=len(tasks), unit="run", file=sys.stderr, disable=not progress,
@@ -151,6 +174,11 @@ def run_tasks(tasks, *, scheduler=None, n_workers=None, retries=3, progress=True
                 ac = as_completed(list(futures))
                 for fut in ac:
                     key = futures.pop(fut)
+                    while queue and len(futures) < slots():
+                        nxt = queue.pop(0)
+                        new = submit(nxt)
+                        futures[new] = nxt
+                        ac.add(new)
                     try:
                         results[key] = fut.result()
                         bar.update(1)
