@@ -884,10 +884,10 @@ def _meaning(verdicts):
     for k, v in verdicts.items():
         comb = (v.get("comb") or {}).get("verdict")
         if comb == "intrinsic":
-            text += (f" At St' = {k} the plugs keep a distance of their own as the pipe "
-                     "grows (their number m* grows with Lz, so m* V_c / Lz settles): in a "
-                     "pipe longer than that distance the low-frequency end is the plugs' "
-                     "passing rate, not the period.")
+            text += (f" At St' = {k} the plugs' passing rate m* V_c / Lz settles, on "
+                     "average over seeds, as the pipe grows (m* grows with Lz): in the longer "
+                     "pipes the low-frequency end is the plugs' arrangement, not the period; "
+                     "m* by seed above shows how far single pipes differ.")
         elif comb == "periodicity":
             text += (f" At St' = {k} the pipe holds the same number of plugs at every "
                      "length (m* V_c / Lz follows the return frequency).")

@@ -304,7 +304,7 @@ def test_the_plugs_passing_rate_tells_a_fixed_spacing_from_the_period():
     assert "m* by seed: Lz = 80: 1, 1, 1; Lz = 160: 1, 1, 1; Lz = 320: 1, 1, 1; " \
         "Lz = 640: 2, 2, 2; Lz = 1280: 4, 4, 4." in md
     assert "| 4 ± 0 (320 ± 0) |" in md
-    assert "At St' = 10 the plugs keep a distance of their own" in md
+    assert "At St' = 10 the plugs' passing rate m* V_c / Lz settles, on average" in md
     assert "At St' = 100 the pipe holds the same number of plugs at every length" in md
 
 
