@@ -58,6 +58,9 @@ CONTACT_EPS = 1e-12
 APPROACH_EPS = 1e-10
 #: overlap depth (units of a) past which the end-of-step check pushes apart
 REPAIR_DEPTH = 1e-10
+#: how far (units of a) the end-of-step repair may push a sphere before its cell list
+#: (cells 2 + 2 REPAIR_MOVE tall) no longer covers every pair it must check
+REPAIR_MOVE = 0.25
 #: overlap (units of a) a resting pair may keep to the next step, whose bound
 #: pushes it out (the solver's accuracy, REST_TOL dt and REST_REG lambda dt,
 #: leaves up to a few 1e-10); deeper, the end-of-step repair runs
@@ -1061,7 +1064,7 @@ def _lcp_newton(q, x, nb_ptr, nb, nbv, diag, eps, tol, accept, sub, idx, pos, en
 
 
 @njit(cache=True)
-def _lcp_direct(v, rows, pi, pj, pnx, pnz, pb, lam, tol, flags, bit):
+def _lcp_direct(v, rows, pi, pj, pnx, pnz, pb, lam, tol, flags, bit, guess=0):
     """Exact solve of one cluster's contact LCP (see :func:`_lcp_pgs`), in place.
 
     Block principal pivoting (Judice & Pires 1994, Comput. Oper. Res. 21,
@@ -1083,14 +1086,23 @@ def _lcp_direct(v, rows, pi, pj, pnx, pnz, pb, lam, tol, flags, bit):
     where one exists (at most REST_PROX steps, until every u_c >= b_c -
     tol / 1000). A shift of 1e-12 without the steps (the former rule) left
     the pivoting to round-off in that plug: no end in 2000 exchanges,
-    where the shift of 1e-6 needs 2 steps and 6-21 exchanges. The first guess is the rows whose bit ``bit`` is set in
-    ``flags`` (the last solution's pushing rows, kept with the resting
+    where the shift of 1e-6 needs 2 steps and 6-21 exchanges. The first
+    guess is the rows with bit ``bit`` or any bit of the mask ``guess`` set
+    in ``flags`` (the last solutions' pushing rows, kept with the resting
     pairs), or those that approach when none is set; the rows that push at
-    the end are written back there. Starts from v with lambda's pushes
-    removed; returns True when solved with every u_c >= b_c - tol. The
-    rows are taken in reverse Cuthill-McKee order (:func:`_bfs_rows`).
+    the end are written back under bit ``bit``. Starts from v with lambda's
+    pushes removed. The rows are taken in reverse Cuthill-McKee order
+    (:func:`_bfs_rows`).
+
+    Returns
+    -------
+    int
+        1 solved, every u_c >= b_c - tol; 2 a proximal solution is applied
+        but leaves some u_c below b_c - tol (a nearly infeasible ring);
+        0 no proximal solution (v then has no pushes from this solve).
     """
     mc = rows.shape[0]
+    guess |= 1 << bit
     rows = _bfs_rows(rows, pi, pj, v.shape[0])
     # the unconstrained velocities of the cluster, and the Delassus matrix
     for q in range(mc):
@@ -1106,7 +1118,7 @@ def _lcp_direct(v, rows, pi, pj, pnx, pnz, pb, lam, tol, flags, bit):
     active = np.empty(mc, np.bool_)
     warm = False
     for p in range(mc):
-        active[p] = ((flags[rows[p]] >> bit) & 1) == 1
+        active[p] = (flags[rows[p]] & guess) != 0
         warm = warm or active[p]
     if not warm:
         for p in range(mc):
@@ -1220,11 +1232,13 @@ def _lcp_direct(v, rows, pi, pj, pnx, pnz, pb, lam, tol, flags, bit):
             flags[c] |= 1 << bit
         else:
             flags[c] &= ~(1 << bit)
-    if ok:
-        for q in range(mc):
-            c = rows[q]
-            ok = ok and pb[c] - _normal_speed(v, pi[c], pj[c], pnx[c], pnz[c]) <= tol
-    return ok
+    if not ok:
+        return 0
+    for q in range(mc):
+        c = rows[q]
+        if pb[c] - _normal_speed(v, pi[c], pj[c], pnx[c], pnz[c]) > tol:
+            return 2
+    return 1
 
 
 @njit(cache=True, inline="always")
@@ -1239,16 +1253,18 @@ def _holds(rows, pi, pj, sa, sb):
 
 
 @njit(cache=True)
-def _project_rest(v, pi, pj, pnx, pnz, pb, m, first, order, flags, bit, sa, sb):
+def _project_rest(v, pi, pj, pnx, pnz, pb, m, first, order, flags, bit, sa, sb, guess=0):
     """Hold every resting cluster's contacts on v (:func:`_lcp_pgs`, then
     :func:`_lcp_direct` where Gauss-Seidel does not converge in REST_SWEEPS).
 
     ``flags`` (one int per row, kept with the resting pairs): bit ``bit``
-    marks the rows that pushed in the last direct solve (its first guess),
-    bit REST_HARD a cluster that needed the direct solve, which then goes
-    to it at once. With ``sa`` >= 0 only the clusters holding sphere ``sa``
-    or ``sb`` are projected (after an impulse on those two, the others are
-    unchanged).
+    marks the rows that pushed in the last direct solve (its first guess,
+    together with the rows of any bit in the mask ``guess``), bit REST_HARD
+    a cluster that needed the direct solve, which then goes to it at once.
+    Gauss-Seidel finishes a direct solve only where that found no proximal
+    solution at all. With ``sa`` >= 0 only the clusters holding sphere
+    ``sa`` or ``sb`` are projected (after an impulse on those two, the
+    others are unchanged).
 
     Returns (kinetic energy removed per sphere mass (U0^2), the largest
     violation max(b_c - u_c) left (U0), clusters solved directly).
@@ -1275,7 +1291,12 @@ def _project_rest(v, pi, pj, pnx, pnz, pb, m, first, order, flags, bit, sa, sb):
                 flags[c] |= 1 << REST_HARD
                 if not warm and lam[c] > 0.0:
                     flags[c] |= 1 << bit  # Gauss-Seidel's pushing rows: the first guess
-            if not _lcp_direct(v, rows, pi, pj, pnx, pnz, pb, lam, REST_TOL, flags, bit):
+            if _lcp_direct(v, rows, pi, pj, pnx, pnz, pb, lam, REST_TOL, flags, bit,
+                           guess) == 0:
+                # no proximal solution at all; where there is one but it is left
+                # above tol (a nearly infeasible ring), Gauss-Seidel from it only
+                # raised the violation (median 7.6e-10 -> 1.5e-9 U0 over the 66
+                # such solves of 777 replayed from the N = 120 pipe's plug)
                 _lcp_pgs(v, rows, pi, pj, pnx, pnz, pb, lam, REST_TOL, REST_SWEEPS)
         for c in rows:
             worst = max(worst, pb[c] - _normal_speed(v, pi[c], pj[c], pnx[c], pnz[c]))
@@ -1302,7 +1323,11 @@ def _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz, dt, rmark, rcount,
     is reset to vt on those clusters' spheres only (a new
     resting pair changes its own cluster, whose projection the other
     clusters do not see); the flags of :func:`_project_rest` are column 2
-    of ``rest`` (bit 0 for v, bit 1 for v_t).
+    of ``rest`` (bit 0 for v, bit 1 for v_t). v_t is projected first, and
+    its pushing rows join v's first guess: on 777 projections replayed from
+    the N = 120 pipe's plug that cut v's factorisations from 21.2 to 18.9 a
+    solve and its time by 17 % (the projection is unique, so the result is
+    the same to the solver's tolerance).
 
     Returns (kinetic energy the projection of v removed, per sphere mass,
     U0^2; the largest violation left on v or vtc, U0).
@@ -1310,8 +1335,6 @@ def _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz, dt, rmark, rcount,
     pi, pj, pnx, pnz, pb = _rest_rows(xz, wall, rest, n_rest, lx, lz, dt)
     first, order = _components(xz.shape[0], pi, pj, n_rest)
     flags = rest[:n_rest, 2]
-    removed, worst, _ = _project_rest(v, pi, pj, pnx, pnz, pb, n_rest, first, order, flags, 0,
-                                      sa, sb)
     if sa < 0:
         for i in range(vt.shape[0]):
             vtc[i, 0] = vt[i, 0]
@@ -1327,6 +1350,9 @@ def _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz, dt, rmark, rcount,
                             vtc[s, 1] = vt[s, 1]
     _, worst_t, _ = _project_rest(vtc, pi, pj, pnx, pnz, pb, n_rest, first, order, flags, 1,
                                   sa, sb)
+    # v after v_t: v's first guess is its own last pushing rows and v_t's new ones
+    removed, worst, _ = _project_rest(v, pi, pj, pnx, pnz, pb, n_rest, first, order, flags, 0,
+                                      sa, sb, 1 << 1)
     worst = max(worst, worst_t)
     rcount[:] = 0
     for c in range(n_rest):
@@ -1381,8 +1407,51 @@ def _remember(hist, hpos, i, code):
     hpos[i] = (hpos[i] + 1) % hist.shape[1]
 
 
+@njit(cache=True, inline="always")
+def _repair_pair(xz, i, j, lx, lz, rmark, rcount, moved, depth):
+    """One pair of :func:`_repair`: (pushed, deepest overlap so far); ``moved`` accumulates."""
+    dx = minimum_image(xz[i, 0] - xz[j, 0], lx)
+    if abs(dx) >= 2.0:
+        return False, depth
+    dz = minimum_image(xz[i, 1] - xz[j, 1], lz)
+    if abs(dz) >= 2.0:
+        return False, depth
+    r = math.sqrt(dx * dx + dz * dz)
+    if r < 2.0 and r > 0.0:
+        depth = max(depth, 2.0 - r)
+    slop = REST_SLOP if rcount[i] > 0 and _is_resting(rmark, rcount, i, j) else REPAIR_DEPTH
+    if r < 2.0 - slop and r > 0.0:
+        push = 0.5 * (2.0 - r)
+        xz[i, 0] += push * dx / r
+        xz[i, 1] += push * dz / r
+        xz[j, 0] -= push * dx / r
+        xz[j, 1] -= push * dz / r
+        moved[i] += push
+        moved[j] += push
+        return True, depth
+    return False, depth
+
+
+@njit(cache=True, inline="always")
+def _repair_wall(xz, wall, i, k, lx, lz, rmark, rcount, moved, depth):
+    """One mobile-wall pair of :func:`_repair`, as :func:`_repair_pair`."""
+    dx = minimum_image(xz[i, 0] - wall[k, 0], lx)
+    dz = minimum_image(xz[i, 1] - wall[k, 1], lz)
+    r = math.sqrt(dx * dx + dz * dz)
+    if r < 2.0 and r > 0.0:
+        depth = max(depth, 2.0 - r)
+    slop = (REST_SLOP if rcount[i] > 0 and _is_resting(rmark, rcount, i, -2 - k)
+            else REPAIR_DEPTH)
+    if r < 2.0 - slop and r > 0.0:
+        xz[i, 0] += (2.0 - r) * dx / r
+        xz[i, 1] += (2.0 - r) * dz / r
+        moved[i] += 2.0 - r
+        return True, depth
+    return False, depth
+
+
 @njit(cache=True)
-def _repair(xz, wall, lx, lz, rmark, rcount):
+def _repair(xz, wall, lx, lz, rmark, rcount, cells=True):
     """:func:`repair_overlaps`, leaving resting pairs (``rmark``) within REST_SLOP alone.
 
     Returns (number of pairs pushed, deepest overlap found, units of a).
@@ -1391,46 +1460,69 @@ def _repair(xz, wall, lx, lz, rmark, rcount):
     or a contact search did not converge (or every step on request): the
     event sweep otherwise keeps every gap >= -1e-12. The count is reported
     by the simulation and tested to stay zero in the paper runs.
+
+    Pairs are taken in the order of a scan over all pairs (i, then mobile
+    j > i, then wall spheres), each pushed apart as it is met. Candidates
+    come from a cell list along z with cells 2 + 2 REPAIR_MOVE tall
+    (``cells``): the scan acts only on pairs closer than 2 in z, and while
+    no sphere has been pushed farther than REPAIR_MOVE in all such a pair
+    lies in neighbouring cells of the positions the cells were made from.
+    Past that the scan goes on over all pairs, so the result is bitwise
+    that of the all-pairs scan (``cells=False``) either way. The all-pairs
+    scan took 98 ms at N = 3840 (6 x 2 x 10240), several steps' worth.
     """
     n = xz.shape[0]
+    nw = wall.shape[0]
     count = 0
     depth = 0.0
+    moved = np.zeros(n)
+    nc = 0
+    if cells:
+        nc = n_z_cells(lz, 2.0 + 2.0 * REPAIR_MOVE, 2 * (n + nw) + 8)
+    cell, start, order, wstart, worder, buf, wbuf = _cell_lists(xz, wall, lz, nc)
+    local = nc > 0
     for i in range(n):
-        for j in range(i + 1, n):
-            dx = minimum_image(xz[i, 0] - xz[j, 0], lx)
-            if abs(dx) >= 2.0:
-                continue
-            dz = minimum_image(xz[i, 1] - xz[j, 1], lz)
-            if abs(dz) >= 2.0:
-                continue
-            r = math.sqrt(dx * dx + dz * dz)
-            if r < 2.0 and r > 0.0:
-                depth = max(depth, 2.0 - r)
-            slop = REST_SLOP if rcount[i] > 0 and _is_resting(rmark, rcount, i, j) else REPAIR_DEPTH
-            if r < 2.0 - slop and r > 0.0:
-                push = 0.5 * (2.0 - r)
-                xz[i, 0] += push * dx / r
-                xz[i, 1] += push * dz / r
-                xz[j, 0] -= push * dx / r
-                xz[j, 1] -= push * dz / r
-                count += 1
-        for k in range(wall.shape[0]):
-            dx = minimum_image(xz[i, 0] - wall[k, 0], lx)
-            dz = minimum_image(xz[i, 1] - wall[k, 1], lz)
-            r = math.sqrt(dx * dx + dz * dz)
-            if r < 2.0 and r > 0.0:
-                depth = max(depth, 2.0 - r)
-            slop = (REST_SLOP if rcount[i] > 0 and _is_resting(rmark, rcount, i, -2 - k)
-                    else REPAIR_DEPTH)
-            if r < 2.0 - slop and r > 0.0:
-                xz[i, 0] += (2.0 - r) * dx / r
-                xz[i, 1] += (2.0 - r) * dz / r
-                count += 1
+        last = i  # the last j met, in the all-pairs order
+        if local:
+            m = z_neighbours(cell[i], nc, start, order, i, buf)
+            for q in range(m):
+                j = buf[q]
+                pushed, depth = _repair_pair(xz, i, j, lx, lz, rmark, rcount, moved, depth)
+                last = j
+                if pushed:
+                    count += 1
+                    if moved[i] > REPAIR_MOVE or moved[j] > REPAIR_MOVE:
+                        local = False
+                        break
+        if not local:
+            for j in range(last + 1, n):
+                pushed, depth = _repair_pair(xz, i, j, lx, lz, rmark, rcount, moved, depth)
+                if pushed:
+                    count += 1
+        last = -1
+        if local and nw > 0:
+            m = z_neighbours(cell[i], nc, wstart, worder, -1, wbuf)
+            for q in range(m):
+                k = wbuf[q]
+                pushed, depth = _repair_wall(xz, wall, i, k, lx, lz, rmark, rcount, moved,
+                                             depth)
+                last = k
+                if pushed:
+                    count += 1
+                    if moved[i] > REPAIR_MOVE:
+                        local = False
+                        break
+        if not local:
+            for k in range(last + 1, nw):
+                pushed, depth = _repair_wall(xz, wall, i, k, lx, lz, rmark, rcount, moved,
+                                             depth)
+                if pushed:
+                    count += 1
     return count, depth
 
 
 @njit(cache=True)
-def repair_overlaps(xz, wall, lx, lz):
+def repair_overlaps(xz, wall, lx, lz, cells=True):
     """Push overlapping pairs apart to contact.
 
     Returns (number of pairs pushed, deepest overlap found, units of a).
@@ -1438,10 +1530,12 @@ def repair_overlaps(xz, wall, lx, lz):
     A safety net only, run at the end of a step when the event cap was hit
     or a contact search did not converge (or every step on request): the
     event sweep otherwise keeps every gap >= -1e-12. The count is reported
-    by the simulation and tested to stay zero in the paper runs.
+    by the simulation and tested to stay zero in the paper runs. ``cells``:
+    candidates from a cell list along z, bitwise the all-pairs scan
+    (:func:`_repair`).
     """
     return _repair(xz, wall, lx, lz, np.empty((xz.shape[0], 1), np.int64),
-                   np.zeros(xz.shape[0], np.int64))
+                   np.zeros(xz.shape[0], np.int64), cells)
 
 
 @njit(cache=True, nogil=True)

@@ -97,8 +97,9 @@ def time_row(params, t_end, progress=None):
 
 
 def event_search_scaling(ns=(480, 960, 1920, 3840), repeats=5):
-    """Median seconds per event search, cell list and all pairs, in 6 x 2 x (8 N / 3) pipes."""
-    from sim.collisions import earliest_event
+    """Median seconds per event search and per end-of-step overlap repair, cell list and
+    all pairs, in 6 x 2 x (8 N / 3) pipes."""
+    from sim.collisions import earliest_event, repair_overlaps
     from sim.placement import random_placement
 
     out = []
@@ -118,9 +119,40 @@ def event_search_scaling(ns=(480, 960, 1920, 3840), repeats=5):
                 ts.append(time.perf_counter() - t0)
             res[cells] = (float(np.median(ts)), ev)
         assert res[True][1] == res[False][1]
+        # the end-of-step overlap repair of the same configuration
+        rep = {}
+        for cells in (True, False):
+            ts = []
+            for _ in range(repeats + 1):
+                a = xz.copy()
+                t0 = time.perf_counter()
+                repair_overlaps(a, np.zeros((0, 2)), box[0], box[2], cells)
+                ts.append(time.perf_counter() - t0)
+            rep[cells] = float(np.median(ts[1:]))
         out.append({"n": n, "lz": box[2], "cells_us": 1e6 * res[True][0],
                     "all_pairs_us": 1e6 * res[False][0],
-                    "ratio": res[False][0] / res[True][0]})
+                    "ratio": res[False][0] / res[True][0],
+                    "repair_cells_us": 1e6 * rep[True], "repair_all_pairs_us": 1e6 * rep[False]})
+    return out
+
+
+def out_path(out):
+    """The JSON file ``granviz bench collisions --out`` writes: ``out`` itself, or
+    ``out``/collisions.json for a directory. Raises ValueError (one line) where it
+    cannot be written, so that nothing is timed for nothing."""
+    out = os.path.abspath(out)
+    if os.path.isdir(out):
+        out = os.path.join(out, "collisions.json")
+    parent = os.path.dirname(out)
+    up = parent
+    while not os.path.exists(up):
+        up = os.path.dirname(up)
+    if not os.path.isdir(up):
+        raise ValueError(f"--out {out}: {up} is a file, not a directory")
+    if not os.access(up, os.W_OK):
+        raise ValueError(f"--out {out}: {up} is not writable")
+    if os.path.exists(out) and not os.access(out, os.W_OK):
+        raise ValueError(f"--out {out}: the file is not writable")
     return out
 
 
@@ -157,9 +189,16 @@ def run(out=None, quick=False, log=print, rest_speed=None, seeds=1):
     for e in res["event_search"]:
         print(f"  N = {e['n']:5d}: cell list {e['cells_us']:9.1f} us, all pairs "
               f"{e['all_pairs_us']:10.1f} us, ratio {e['ratio']:7.1f}x")
+    print("overlap repair (one call), same configurations:")
+    for e in res["event_search"]:
+        print(f"  N = {e['n']:5d}: cell list {e['repair_cells_us']:9.1f} us, all pairs "
+              f"{e['repair_all_pairs_us']:10.1f} us, ratio "
+              f"{e['repair_all_pairs_us'] / e['repair_cells_us']:7.1f}x")
     if out:
         from granviz.checks import json_safe
         os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
-        with open(out, "w") as fh:
+        part = out + ".part"  # whole or not at all
+        with open(part, "w") as fh:
             json.dump(json_safe(res), fh, indent=1, allow_nan=False)
+        os.replace(part, out)
     return res

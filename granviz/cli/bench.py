@@ -111,12 +111,13 @@ def main(args):
         from granviz.bench.pipe import main_pipe
         return main_pipe(args)
     if what == "collisions":  # granviz.bench.collisions: prints the table, writes JSON
-        from granviz.bench.collisions import rows, run
-        try:  # bad --seeds or --rest-speed: one line, before anything runs
+        from granviz.bench.collisions import out_path, rows, run
+        try:  # bad --seeds, --rest-speed or --out: one line, before anything runs
             rows(args.quick, args.rest_speed, args.seeds)
+            out = out_path(args.out or "assets/bench/collisions.json")
         except ValueError as exc:
             raise CommandError(str(exc)) from None
-        run(args.out or "assets/bench/collisions.json", quick=args.quick,
+        run(out, quick=args.quick,
             log=lambda *a: print(*a, file=sys.stderr, flush=True), rest_speed=args.rest_speed,
             seeds=args.seeds)
         return 0

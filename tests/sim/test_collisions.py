@@ -185,6 +185,48 @@ def test_cell_list_contact_projection_equals_all_pairs():
     assert sa == sb and np.array_equal(va, vb)
 
 
+@pytest.mark.parametrize("wall", [False, True])
+def test_cell_list_repair_is_the_all_pairs_repair_bitwise(wall):
+    # overlapping configurations: shallow overlaps everywhere (resting pairs
+    # marked, so the REST_SLOP rule is met too), across the periodic z
+    # boundary, and deep ones that push spheres past REPAIR_MOVE, after which
+    # the scan goes on over all pairs
+    from sim.collisions import REPAIR_MOVE, REST_MARKS, _repair
+    rng = np.random.default_rng(4)
+    box = (6.0, 2.0, 80.0)
+    deep = 0
+    for trial in range(40):
+        xz, w = _random_configuration(rng, int(rng.integers(10, 40)), box, wall)
+        n = len(xz)
+        xz = xz + rng.normal(scale=float(rng.choice([1e-9, 1e-3, 0.3])), size=xz.shape)
+        if trial % 4 == 0:  # a pile: spheres dropped onto each other
+            xz[: n // 2, 1] = rng.uniform(box[2] - 3.0, box[2] + 3.0, n // 2)
+        rmark = np.full((n, REST_MARKS), -1, np.int64)
+        rcount = np.zeros(n, np.int64)
+        for i in range(0, n - 1, 2):
+            rmark[i, 0], rcount[i] = i + 1, 1
+        a, b = xz.copy(), xz.copy()
+        ra = _repair(a, w, box[0], box[2], rmark, rcount, True)
+        rb = _repair(b, w, box[0], box[2], rmark, rcount, False)
+        assert ra == rb and np.array_equal(a, b)
+        deep += np.abs(a - xz).max() > REPAIR_MOVE
+    assert deep > 3  # the switch to all pairs was taken
+
+
+def test_cell_list_repair_of_a_long_pipe_pushes_as_all_pairs_do():
+    # N = 3840 in 6 x 2 x 10240 with a few overlaps: the same pushes as all pairs
+    from sim.collisions import _repair
+    from sim.placement import random_placement
+    n, lz = 3840, 10240.0
+    xz = random_placement(n, (6.0, 2.0, lz), 0, wall=np.zeros((0, 2)))
+    xz[1] = xz[0] + [1.9, 0.3]  # overlaps sphere 0 (and maybe others)
+    rmark, rcount = np.empty((n, 1), np.int64), np.zeros(n, np.int64)
+    a, b = xz.copy(), xz.copy()
+    ra = _repair(a, np.zeros((0, 2)), 6.0, lz, rmark, rcount, True)
+    rb = _repair(b, np.zeros((0, 2)), 6.0, lz, rmark, rcount, False)
+    assert ra == rb and ra[0] >= 1 and np.array_equal(a, b)
+
+
 def test_cell_list_sweep_is_linear_in_n_for_a_long_pipe():
     # what the cell list is for: 6 x 2 x 10240 with N = 3840 has far fewer
     # candidate pairs than N^2 / 2 (count, not timing: see granviz bench collisions)

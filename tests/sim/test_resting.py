@@ -215,7 +215,7 @@ def test_closed_ring_is_solved_exactly_where_gauss_seidel_stalls():
     v, lam = v0.copy(), np.zeros(3)
     assert not _lcp_pgs(v, rows, pi, pj, pnx, pnz, pb, lam, REST_TOL, REST_SWEEPS)
     v, lam = v0.copy(), np.zeros(3)
-    assert _lcp_direct(v, rows, pi, pj, pnx, pnz, pb, lam, REST_TOL, np.zeros(3, np.int64), 0)
+    assert _lcp_direct(v, rows, pi, pj, pnx, pnz, pb, lam, REST_TOL, np.zeros(3, np.int64), 0) == 1
     # (A + 1e-12 I is solved: u moves by at most 1e-12 lambda, lambda ~ 67 here)
     assert _kkt_violation(v0, v, pi, pj, pnx, pnz, pb, lam) < 1e-10
     # the ring is locked: it settles as one, at the mean of its speeds
@@ -261,6 +261,61 @@ def test_projection_of_random_clusters_meets_its_optimality_conditions():
         assert removed >= -1e-15
         assert np.sum((v - v0) ** 2) <= np.sum((rigid - v0) ** 2) + 1e-12
 
+
+
+def test_v_started_from_v_t_s_pushing_rows_is_the_same_projection():
+    # v_t is projected first and its pushing rows join v's first guess; the
+    # projection is unique, so the guess may change the path but not v
+    from sim.collisions import _components, _project_rest, _rest_rows
+    rng = np.random.default_rng(11)
+    xz, rest = _closed_packing(6)
+    n, m = len(xz), len(rest)
+    pi, pj, pnx, pnz, pb = _rest_rows(xz, NO_WALL, rest, m, 6.0, 80.0, 0.1)
+    first, order = _components(n, pi, pj, m)
+    hard = np.full(m, 1 << 2, np.int64)  # straight to the direct solve
+    for _ in range(4):
+        v0, vt0 = rng.normal(size=(n, 2)), rng.normal(size=(n, 2))
+        flags = hard.copy()
+        vt = vt0.copy()
+        _, worst_t, _ = _project_rest(vt, pi, pj, pnx, pnz, pb, m, first, order, flags, 1, -1, -1)
+        from_vt = flags.copy()
+        assert ((from_vt >> 1) & 1).sum() > 0  # v_t's pushing rows, the guess
+        v_a = v0.copy()
+        _, worst_a, _ = _project_rest(v_a, pi, pj, pnx, pnz, pb, m, first, order, flags, 0, -1,
+                                      -1, 1 << 1)
+        v_b = v0.copy()
+        _, worst_b, _ = _project_rest(v_b, pi, pj, pnx, pnz, pb, m, first, order, hard.copy(),
+                                      0, -1, -1)
+        assert max(worst_t, worst_a, worst_b) < 1e-10
+        # both meet u >= b to 1e-10 and the projection is unique: the velocities
+        # agree to that order (measured 1e-12 here)
+        assert np.abs(v_a - v_b).max() < 1e-9
+
+
+def test_a_ring_that_cannot_open_keeps_the_direct_solution():
+    # a straight ring of 3 through the periodic x boundary, every pair 1e-7 a
+    # too deep (b = 1e-6 U0 over dt 0.1): it cannot open all three contacts
+    # (the normal speeds around a straight ring sum to zero), so no solver
+    # holds it; the direct solve's proximal solution is kept (status 2), not
+    # handed to Gauss-Seidel, which only moves the violation around
+    from sim.collisions import _lcp_direct, _lcp_pgs, _project_rest, REST_SWEEPS, REST_TOL
+    pi, pj = np.array([0, 1, 0]), np.array([1, 2, 2])
+    pnx, pnz = np.array([-1.0, -1.0, 1.0]), np.zeros(3)
+    pb = np.full(3, 1e-6)
+    v0 = np.array([[0.0, -1.0], [0.0, -1.01], [0.0, -1.0]])
+    rows = np.arange(3)
+    v_d, lam = v0.copy(), np.zeros(3)
+    assert _lcp_direct(v_d, rows, pi, pj, pnx, pnz, pb, lam, REST_TOL,
+                       np.zeros(3, np.int64), 0) == 2
+    v_g = v_d.copy()
+    _lcp_pgs(v_g, rows, pi, pj, pnx, pnz, pb, lam, REST_TOL, REST_SWEEPS)
+    assert np.abs(v_g - v_d).max() > 1e-8  # Gauss-Seidel would have moved it
+    v = v0.copy()
+    first, order = np.array([0, 3]), np.arange(3)
+    flags = np.full(3, 1 << 2, np.int64)
+    _, worst, direct = _project_rest(v, pi, pj, pnx, pnz, pb, 3, first, order, flags, 0, -1, -1)
+    assert direct == 1 and np.array_equal(v, v_d)
+    assert worst == pytest.approx(1e-6, rel=0.05)  # what is left, reported
 
 
 def test_projected_newton_matches_pivoting_on_a_singular_cluster():

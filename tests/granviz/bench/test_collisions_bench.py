@@ -37,6 +37,19 @@ def test_bad_seeds_or_rest_speed_is_one_line_before_anything_runs(tmp_path, caps
     assert msg in err and "\n" not in err and not out.exists()
 
 
+def test_out_may_be_a_directory_and_a_file_in_the_way_is_one_line(tmp_path, capsys):
+    from granviz.bench.collisions import out_path
+
+    assert out_path(str(tmp_path)) == str(tmp_path / "collisions.json")
+    assert out_path(str(tmp_path / "new" / "c.json")) == str(tmp_path / "new" / "c.json")
+    blocker = tmp_path / "f"
+    blocker.write_text("x")
+    assert main(["bench", "collisions", "--quick", "--out", str(blocker / "c.json")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "is a file, not a directory" in err and "\n" not in err
+    assert blocker.read_text() == "x"
+
+
 def test_a_row_reports_its_windows_against_the_first():
     from sim import SimParams
 
