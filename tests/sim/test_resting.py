@@ -215,7 +215,8 @@ def test_closed_ring_is_solved_exactly_where_gauss_seidel_stalls():
     v, lam = v0.copy(), np.zeros(3)
     assert not _lcp_pgs(v, rows, pi, pj, pnx, pnz, pb, lam, REST_TOL, REST_SWEEPS)
     v, lam = v0.copy(), np.zeros(3)
-    assert _lcp_direct(v, rows, pi, pj, pnx, pnz, pb, lam, REST_TOL, np.zeros(3, np.int64), 0) == 1
+    flags = np.zeros(3, np.int64)
+    assert _lcp_direct(v, rows, pi, pj, pnx, pnz, pb, lam, REST_TOL, flags, 0) == 1
     # (A + 1e-12 I is solved: u moves by at most 1e-12 lambda, lambda ~ 67 here)
     assert _kkt_violation(v0, v, pi, pj, pnx, pnz, pb, lam) < 1e-10
     # the ring is locked: it settles as one, at the mean of its speeds
