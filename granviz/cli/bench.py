@@ -10,6 +10,10 @@ accuracy charts, written as PNG + JSON.
 
 ``granviz bench pipe [--out DIR]`` - the O(N) pipe path against the dense
 path for pipes of 80 to 10240 a (:mod:`granviz.bench.pipe`).
+
+``granviz bench collisions`` - dense runs timed in windows of 300 a/U0
+(:mod:`granviz.bench.collisions`); ``granviz bench plug`` - the resting
+solver timed from saved plug states (:mod:`granviz.bench.plug`).
 """
 
 from __future__ import annotations
@@ -23,12 +27,13 @@ HELP = "benchmarks: speed of the core, speed against accuracy"
 
 
 def add_arguments(p):
-    p.add_argument("what", nargs="?", choices=["core", "charts", "pipe", "collisions"],
+    p.add_argument("what", nargs="?", choices=["core", "charts", "pipe", "collisions", "plug"],
                    default=None,
                    help="core: speed of the simulation core; charts: speed-accuracy charts "
                         "(the default when --out is given); pipe: long pipes, pipe path "
                         "against dense (--out defaults to assets/bench); collisions: wall "
-                        "time, collisions and resting contacts per a/U0 of dense runs")
+                        "time, collisions and resting contacts per a/U0 of dense runs; plug: "
+                        "the resting solver timed from saved plug states")
     p.add_argument("--out", help="directory for the charts (PNG + JSON)")
     p.add_argument("--json", action="store_true", help="print the core figures as JSON")
     p.add_argument("--repeats", type=int, default=5, help="repeats for medians (default 5)")
@@ -42,6 +47,12 @@ def add_arguments(p):
                    help="bench collisions: resting threshold of the rows (default SimParams')")
     p.add_argument("--seeds", type=int, default=1,
                    help="bench collisions: seeds of the dense-cluster rows (default 1)")
+    p.add_argument("--states", default=None,
+                   help="bench plug: the saved states (default assets/bench/plug_states.npz)")
+    p.add_argument("--steps", type=int, default=60,
+                   help="bench plug: steps timed from each state (default 60)")
+    p.add_argument("--make-states", action="store_true",
+                   help="bench plug: first run the N = 120 pipe and save its states to --states")
 
 
 def _core(args):
@@ -101,6 +112,29 @@ def _core(args):
     return 0
 
 
+def _plug(args):
+    from granviz.bench import plug
+
+    path = args.states or plug.DEFAULT_STATES
+    log = lambda *a: print(*a, file=sys.stderr, flush=True)  # noqa: E731
+    steps, repeats = (5, 1) if args.quick else (args.steps, args.repeats)
+    try:
+        if steps < 1 or repeats < 1:
+            raise ValueError(f"--steps and --repeats must be >= 1, got {steps} and {repeats}")
+        if args.make_states:
+            log(f"running the N = 120 pipe to t = {plug.DEFAULT_TIMES[-1]:g} ...")
+            plug.make_states(path, log=log)
+        plug.load_states(path)  # a bad file: one line, before anything is timed
+        print(f"granviz bench plug: {steps} steps from each state of {path}, median of "
+              f"{repeats}, one core")
+        rows = plug.time_states(path, steps, repeats, log=print)
+    except ValueError as exc:  # e.g. states of another state version
+        raise CommandError(str(exc)) from None
+    if args.json:
+        print(json.dumps(rows))
+    return 0
+
+
 def main(args):
     what = args.what or ("charts" if args.out else None)
     if what is None:
@@ -110,6 +144,8 @@ def main(args):
     if what == "pipe":
         from granviz.bench.pipe import main_pipe
         return main_pipe(args)
+    if what == "plug":
+        return _plug(args)
     if what == "collisions":  # granviz.bench.collisions: prints the table, writes JSON
         from granviz.bench.collisions import out_path, rows, run
         try:  # bad --seeds, --rest-speed or --out: one line, before anything runs
