@@ -31,6 +31,22 @@ vector between the centres, u_n the approach speed):
   v_t alike, so both keep the same rows); the event search skips
   them, a pair whose unconstrained motion separates it is let go by the
   projection (zero impulse) and leaves the list once its gap exceeds REST_GAP.
+- Deferred rests (``rest_overlap`` > 0): a contact that comes to rest
+  while its overlap by the end of the step is bounded by ``rest_overlap``,
+  u_n t_left + B t_left^2 / 2 <= rest_overlap (the lower bound on the gap
+  below, from contact), joins the resting pairs without a projection: it
+  moves on, overlapping by at most that, until the next projection of its
+  cluster (at the latest the next step's) holds it there. Every other
+  rest, and every impulse on a sphere of a resting cluster, projects its
+  clusters at once, deferred pairs included. The projection pushes the
+  overlap out at no more than REST_PUSH (:func:`_rest_rows`): v keeps the
+  push as a separation speed, a rebound its inertia carries on, and
+  REST_PUSH bounds it at a tenth of the default ``rest_speed``, which
+  counts slower rebounds as none. Held at b = 0 instead, the overlapping
+  rows are degenerate and the cluster solves slow down. In the plugs of
+  the N = 120 pipe most rests defer (~80 % at 1e-4 a), so a step projects
+  a cluster about once instead of once per rest: contacts cost 0.24-0.47x
+  as much at 1e-3 a (``granviz bench plug``).
 - St' = 0 (no inertia, v = v_t): a contact constraint removes the
   approaching normal relative velocity (both spheres take the mean normal
   velocity; against the wall the normal component is removed).
@@ -65,6 +81,9 @@ REPAIR_MOVE = 0.25
 #: pushes it out (the solver's accuracy, REST_TOL dt and REST_REG lambda dt,
 #: leaves up to a few 1e-10); deeper, the end-of-step repair runs
 REST_SLOP = 1e-9
+#: largest speed (U0) at which a deferred rest's overlap is pushed out: a tenth of
+#: the default rest_speed (the rebound it leaves in v; SimParams.rest_overlap)
+REST_PUSH = 1e-3
 #: surface gap (units of a) up to which a resting pair still counts as in contact
 REST_GAP = 1e-6
 #: PGS tolerance on the normal relative velocity of resting pairs (U0)
@@ -452,6 +471,18 @@ def _approach(xz, v, wall, i, j, lx, lz):
 
 
 @njit(cache=True)
+def _curvature(v, vt, i, j, st):
+    """B = |w - w_t| / St' of pair (i, j) (U0^2 / a; module docstring), j <= -2 a wall sphere."""
+    if j >= 0:
+        ux = v[i, 0] - v[j, 0] - vt[i, 0] + vt[j, 0]
+        uz = v[i, 1] - v[j, 1] - vt[i, 1] + vt[j, 1]
+    else:
+        ux = v[i, 0] - vt[i, 0]
+        uz = v[i, 1] - vt[i, 1]
+    return math.sqrt(ux * ux + uz * uz) / st
+
+
+@njit(cache=True)
 def _pgs(v, pi, pj, pnx, pnz, pb, m, tol, max_sweeps):
     """Projected Gauss-Seidel on normal relative velocities, in place.
 
@@ -609,13 +640,15 @@ def _kinetic(v):
 
 
 @njit(cache=True)
-def _rest_rows(xz, wall, rest, n_rest, lx, lz, dt):
+def _rest_rows(xz, wall, rest, n_rest, lx, lz, dt, push=np.inf):
     """Contact rows of the resting pairs: i, j, unit normal (from j to i) and bound b.
 
-    b = -h / dt for a surface gap h (the pair may close a gap within the
-    step but not overshoot it, and an overlap -h left by the solver's
-    tolerance is pushed out over the step). In a ring closed through the
-    periodic boundary, which cannot open all its contacts at once, such
+    b = min(-h / dt, push) for a surface gap h (the pair may close a gap
+    within the step but not overshoot it, and an overlap -h is pushed out
+    over the step, at most at ``push``, U0: v keeps the push as a
+    separation speed that its inertia carries on, so a deferred rest's
+    overlap is pushed out no faster than REST_PUSH). In a ring closed
+    through the periodic boundary, which cannot open all its contacts at once, such
     bounds contradict each other; the direct solve (:func:`_lcp_direct`)
     still has a unique solution there, and what it cannot open stays and
     is measured.
@@ -639,7 +672,7 @@ def _rest_rows(xz, wall, rest, n_rest, lx, lz, dt):
         pj[c] = j
         pnx[c] = dx / r
         pnz[c] = dz / r
-        pb[c] = (2.0 - r) / dt
+        pb[c] = min((2.0 - r) / dt, push)
     return pi, pj, pnx, pnz, pb
 
 
@@ -1304,7 +1337,8 @@ def _project_rest(v, pi, pj, pnx, pnz, pb, m, first, order, flags, bit, sa, sb, 
 
 
 @njit(cache=True)
-def _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz, dt, rmark, rcount, sa=-1, sb=-1):
+def _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz, dt, rmark, rcount, sa=-1, sb=-1,
+                  push=np.inf):
     """Resting constraints on v and on vtc = vt; marks every resting pair.
 
     Every resting pair's normal relative velocity u is kept >= b
@@ -1319,6 +1353,8 @@ def _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz, dt, rmark, rcount,
     projection leaves (the largest violation is returned) shows at the end
     of the step as overlap, which is measured and repaired like any other.
 
+    ``push``: the largest push-out speed of an overlap, U0 (:func:`_rest_rows`).
+
     ``sa``, ``sb``: as in :func:`_project_rest`, on v and on vtc, which
     is reset to vt on those clusters' spheres only (a new
     resting pair changes its own cluster, whose projection the other
@@ -1332,7 +1368,7 @@ def _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz, dt, rmark, rcount,
     Returns (kinetic energy the projection of v removed, per sphere mass,
     U0^2; the largest violation left on v or vtc, U0).
     """
-    pi, pj, pnx, pnz, pb = _rest_rows(xz, wall, rest, n_rest, lx, lz, dt)
+    pi, pj, pnx, pnz, pb = _rest_rows(xz, wall, rest, n_rest, lx, lz, dt, push)
     first, order = _components(xz.shape[0], pi, pj, n_rest)
     flags = rest[:n_rest, 2]
     if sa < 0:
@@ -1408,7 +1444,7 @@ def _remember(hist, hpos, i, code):
 
 
 @njit(cache=True, inline="always")
-def _repair_pair(xz, i, j, lx, lz, rmark, rcount, moved, depth):
+def _repair_pair(xz, i, j, lx, lz, rmark, rcount, moved, depth, rest_slop):
     """One pair of :func:`_repair`: (pushed, deepest overlap so far); ``moved`` accumulates."""
     dx = minimum_image(xz[i, 0] - xz[j, 0], lx)
     if abs(dx) >= 2.0:
@@ -1419,7 +1455,7 @@ def _repair_pair(xz, i, j, lx, lz, rmark, rcount, moved, depth):
     r = math.sqrt(dx * dx + dz * dz)
     if r < 2.0 and r > 0.0:
         depth = max(depth, 2.0 - r)
-    slop = REST_SLOP if rcount[i] > 0 and _is_resting(rmark, rcount, i, j) else REPAIR_DEPTH
+    slop = rest_slop if rcount[i] > 0 and _is_resting(rmark, rcount, i, j) else REPAIR_DEPTH
     if r < 2.0 - slop and r > 0.0:
         push = 0.5 * (2.0 - r)
         xz[i, 0] += push * dx / r
@@ -1433,14 +1469,14 @@ def _repair_pair(xz, i, j, lx, lz, rmark, rcount, moved, depth):
 
 
 @njit(cache=True, inline="always")
-def _repair_wall(xz, wall, i, k, lx, lz, rmark, rcount, moved, depth):
+def _repair_wall(xz, wall, i, k, lx, lz, rmark, rcount, moved, depth, rest_slop):
     """One mobile-wall pair of :func:`_repair`, as :func:`_repair_pair`."""
     dx = minimum_image(xz[i, 0] - wall[k, 0], lx)
     dz = minimum_image(xz[i, 1] - wall[k, 1], lz)
     r = math.sqrt(dx * dx + dz * dz)
     if r < 2.0 and r > 0.0:
         depth = max(depth, 2.0 - r)
-    slop = (REST_SLOP if rcount[i] > 0 and _is_resting(rmark, rcount, i, -2 - k)
+    slop = (rest_slop if rcount[i] > 0 and _is_resting(rmark, rcount, i, -2 - k)
             else REPAIR_DEPTH)
     if r < 2.0 - slop and r > 0.0:
         xz[i, 0] += (2.0 - r) * dx / r
@@ -1451,15 +1487,16 @@ def _repair_wall(xz, wall, i, k, lx, lz, rmark, rcount, moved, depth):
 
 
 @njit(cache=True)
-def _repair(xz, wall, lx, lz, rmark, rcount, cells=True):
-    """:func:`repair_overlaps`, leaving resting pairs (``rmark``) within REST_SLOP alone.
+def _repair(xz, wall, lx, lz, rmark, rcount, cells=True, rest_slop=REST_SLOP):
+    """:func:`repair_overlaps`, leaving resting pairs (``rmark``) within ``rest_slop`` alone.
 
     Returns (number of pairs pushed, deepest overlap found, units of a).
 
     A safety net only, run at the end of a step when the event cap was hit
     or a contact search did not converge (or every step on request): the
-    event sweep otherwise keeps every gap >= -1e-12. The count is reported
-    by the simulation and tested to stay zero in the paper runs.
+    event sweep otherwise keeps every gap >= -1e-12 (deferred rests: >=
+    -rest_overlap). The count is reported by the simulation and tested to
+    stay zero in the paper runs.
 
     Pairs are taken in the order of a scan over all pairs (i, then mobile
     j > i, then wall spheres), each pushed apart as it is met. Candidates
@@ -1487,7 +1524,8 @@ def _repair(xz, wall, lx, lz, rmark, rcount, cells=True):
             m = z_neighbours(cell[i], nc, start, order, i, buf)
             for q in range(m):
                 j = buf[q]
-                pushed, depth = _repair_pair(xz, i, j, lx, lz, rmark, rcount, moved, depth)
+                pushed, depth = _repair_pair(xz, i, j, lx, lz, rmark, rcount, moved, depth,
+                                             rest_slop)
                 last = j
                 if pushed:
                     count += 1
@@ -1496,7 +1534,8 @@ def _repair(xz, wall, lx, lz, rmark, rcount, cells=True):
                         break
         if not local:
             for j in range(last + 1, n):
-                pushed, depth = _repair_pair(xz, i, j, lx, lz, rmark, rcount, moved, depth)
+                pushed, depth = _repair_pair(xz, i, j, lx, lz, rmark, rcount, moved, depth,
+                                             rest_slop)
                 if pushed:
                     count += 1
         last = -1
@@ -1505,7 +1544,7 @@ def _repair(xz, wall, lx, lz, rmark, rcount, cells=True):
             for q in range(m):
                 k = wbuf[q]
                 pushed, depth = _repair_wall(xz, wall, i, k, lx, lz, rmark, rcount, moved,
-                                             depth)
+                                             depth, rest_slop)
                 last = k
                 if pushed:
                     count += 1
@@ -1515,7 +1554,7 @@ def _repair(xz, wall, lx, lz, rmark, rcount, cells=True):
         if not local:
             for k in range(last + 1, nw):
                 pushed, depth = _repair_wall(xz, wall, i, k, lx, lz, rmark, rcount, moved,
-                                             depth)
+                                             depth, rest_slop)
                 if pushed:
                     count += 1
     return count, depth
@@ -1540,7 +1579,7 @@ def repair_overlaps(xz, wall, lx, lz, cells=True):
 
 @njit(cache=True, nogil=True)
 def advance_contacts(xz, v, vt, wall, lx, lz, st, dt, max_events, check, rest_speed, wet,
-                     rest, n_rest, stats):
+                     rest, n_rest, stats, rest_overlap=0.0):
     """Advance the mobile spheres over one step dt with contacts, in place.
 
     Parameters
@@ -1585,6 +1624,10 @@ def advance_contacts(xz, v, vt, wall, lx, lz, st, dt, max_events, check, rest_sp
         Accumulates [0] steps that hit ``max_events``, [1] kinetic energy
         removed by resting (per sphere mass, U0^2), [2] contacts that came
         to rest.
+    rest_overlap : float
+        Overlap (units of a) a resting contact may make before its cluster
+        is projected (deferred rests, module docstring); 0: every rest is
+        projected at once. Resting pairs within it are not repaired.
 
     Returns
     -------
@@ -1603,13 +1646,14 @@ def advance_contacts(xz, v, vt, wall, lx, lz, st, dt, max_events, check, rest_sp
             v[i, 1] = vt[i, 1]
     rmark = np.empty((n, REST_MARKS), np.int64)
     rcount = np.zeros(n, np.int64)
+    push = REST_PUSH if rest_overlap > 0.0 else np.inf  # deferred overlaps (_rest_rows)
     vtc = vt
     if resting:
         vtc = vt.copy()
         n_rest = _prune_rest(xz, wall, rest, n_rest, lx, lz)
         if n_rest > 0:
             stats[1] += _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz, dt, rmark,
-                                      rcount)[0]
+                                      rcount, -1, -1, push)[0]
     else:
         n_rest = 0
     hist = np.full((n, REST_HISTORY), -1, np.int64)  # -1 is no partner's code
@@ -1640,8 +1684,16 @@ def advance_contacts(xz, v, vt, wall, lx, lz, st, dt, max_events, check, rest_sp
                 rest[n_rest, 2] = 0
                 n_rest += 1
                 stats[2] += 1
-                stats[1] += _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz, dt,
-                                          rmark, rcount, i, j)[0]
+                reach = un * t_left + 0.5 * _curvature(v, vtc, i, j, st) * t_left * t_left
+                lo, hi = (j, i) if 0 <= j < i else (i, j)
+                if rest_overlap > 0.0 and reach <= rest_overlap and rcount[lo] < REST_MARKS:
+                    # deferred: marked so that the search skips it, held from the
+                    # next projection of its cluster on
+                    rmark[lo, rcount[lo]] = hi
+                    rcount[lo] += 1
+                else:
+                    stats[1] += _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz, dt,
+                                              rmark, rcount, i, j, push)[0]
             else:
                 _resolve_e(xz, v, wall, i, j, lx, lz, e)
                 if _rests(rmark, rcount, i) or (j >= 0 and _rests(rmark, rcount, j)):
@@ -1649,7 +1701,7 @@ def advance_contacts(xz, v, vt, wall, lx, lz, st, dt, max_events, check, rest_sp
                     # drive it into its resting partners either; v_t is held
                     # on the same rows, so the relaxation keeps them
                     stats[1] += _hold_resting(xz, v, vt, vtc, wall, rest, n_rest, lx, lz,
-                                              dt, rmark, rcount, i, j)[0]
+                                              dt, rmark, rcount, i, j, push)[0]
         elif elastic:
             _resolve(xz, v, wall, i, j, lx, lz, st, wet, -1.0)
         else:
@@ -1662,14 +1714,15 @@ def advance_contacts(xz, v, vt, wall, lx, lz, st, dt, max_events, check, rest_sp
             break
     repairs = 0
     depth = 0.0
+    slop = max(REST_SLOP, rest_overlap)
     if n_rest > 0:
         # resting pairs are no events: their overlap is measured here
         rest_depth = _rest_overlap(xz, wall, rest, n_rest, lx, lz)
-        if rest_depth > REST_SLOP:
+        if rest_depth > slop:
             check = True
         depth = rest_depth
     if check:
-        repairs, depth_all = _repair(xz, wall, lx, lz, rmark, rcount)
+        repairs, depth_all = _repair(xz, wall, lx, lz, rmark, rcount, True, slop)
         depth = max(depth, depth_all)
     for i in range(n):
         xz[i, 0] = wrap(xz[i, 0], lx)

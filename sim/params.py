@@ -113,6 +113,20 @@ class SimParams:
         storms of dense clusters at St' = 10 and 1, N = 60, are gone (no
         step at the event cap; the pure rule bounces a pressed pair ever
         more often). St' = 0 and inf never rest.
+    rest_overlap : float
+        Overlap (units of a, in [0, 0.01)) that a contact coming to rest may
+        make before its cluster's projection holds it: a rest whose overlap
+        by the end of the step is bounded by this waits for the next
+        projection of its cluster (at the latest the next step's), which
+        pushes the overlap out at most at ``sim.collisions.REST_PUSH``
+        (1e-3 U0, a tenth of the default rest_speed; :mod:`sim.collisions`).
+        0 projects every rest at the moment of contact. Lubrication is
+        floored at ``gap_min`` anyway, so the hydrodynamics cannot tell such
+        a pair from a touching one. Default 1e-3, measured (README,
+        "Contacts in dense clusters"): every dense row of ``granviz bench
+        collisions`` within 2x of its first window, and Table II's
+        quantities for runs (b)-(d) (20 seeds) within 2.25 combined errors
+        of rest_overlap 0, V-bar within 1.54.
     """
 
     st: float = 10.0
@@ -132,6 +146,7 @@ class SimParams:
     restitution: str = "elastic"
     rest_speed: float = 0.01
     contact: str = "exact"
+    rest_overlap: float = 1e-3
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen)
@@ -209,6 +224,11 @@ class SimParams:
         if rs < 0:
             raise ValueError(f"SimParams.rest_speed must be >= 0 (0 is off), got {self.rest_speed!r}")
         set_("rest_speed", rs)
+        ro = _real("rest_overlap", self.rest_overlap)
+        if not 0.0 <= ro < 0.01:
+            raise ValueError(f"SimParams.rest_overlap must lie in [0, 0.01) (units of a; 0 is "
+                             f"off), got {self.rest_overlap!r}")
+        set_("rest_overlap", ro)
 
     @classmethod
     def preset(cls, name, **overrides):
@@ -250,4 +270,7 @@ class SimParams:
             # stored before resting existed: those runs ran without it (the
             # default became 0.01 later)
             d = {**d, "rest_speed": 0.0}
+        if "rest_overlap" not in d:
+            # stored before deferred rests existed: every rest was projected at once
+            d = {**d, "rest_overlap": 0.0}
         return cls(**{k: (tuple(v) if k == "box" else v) for k, v in d.items()})

@@ -322,7 +322,7 @@ class Simulation:
             run_steps(n, self._xz, self._v, self._vt, self._xz_vt, self._wall, *self._work,
                       *self._kernel_args, self._st, p.dt, self.max_events,
                       self.check_overlaps, self.step_count, p.hydro_every, p.hydro_move,
-                      *self._rest_args, *self._contact_args, out)
+                      *self._rest_args, *self._contact_args, out, p.rest_overlap)
         finally:
             self._account(out)
         self._raise_kernel_error(out)
@@ -408,7 +408,7 @@ class Simulation:
                                 self._wall, *self._work, *self._kernel_args, self._st, p.dt,
                                 self.max_events, self.check_overlaps, self.step_count,
                                 p.hydro_every, p.hydro_move, *self._rest_args,
-                                *self._contact_args, xz, v, ev, out)
+                                *self._contact_args, xz, v, ev, out, p.rest_overlap)
                 finally:
                     self._account(out)
                     k = int(out[6])
@@ -461,7 +461,8 @@ class Simulation:
             stats[:] = 0.0
             ev, rep, depth, self._n_rest = advance_contacts(
                 self._xz, self._v, self._vt, self._wall, lx, lz, self._st, p.dt, max_events,
-                self.check_overlaps, rest_speed, wet, rest, self._n_rest, stats)
+                self.check_overlaps, rest_speed, wet, rest, self._n_rest, stats,
+                p.rest_overlap)
             self.n_event_cap_hits += int(stats[0])
             self.rest_energy_removed += float(stats[1])
             self.n_rest_events += int(stats[2])

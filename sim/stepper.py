@@ -83,7 +83,7 @@ def _terminal(xz, wall, vt_new, xz_all, m, rhs, hydro, table, hx, hz, lx, ly, lz
 def run_steps(n_steps, xz, v, vt, xz_vt, wall, work_xz, work_m, work_rhs, work_vt,
               hydro, table, hx, hz, lx, ly, lz, sxx, szz, r_lub, gap_min,
               st, dt, max_events, check, step0, hydro_every, hydro_move, rest_speed, wet,
-              rest, paper, overlap_counts, out):
+              rest, paper, overlap_counts, out, rest_overlap=0.0):
     """Advance up to ``n_steps`` steps in place (positions, velocities, v_t).
 
     Parameters
@@ -117,6 +117,9 @@ def run_steps(n_steps, xz, v, vt, xz_vt, wall, work_xz, work_m, work_rhs, work_v
     rest_speed : float
     wet : bool
         Resting threshold and restitution rule (:func:`sim.collisions.advance_contacts`).
+    rest_overlap : float
+        Overlap (a) a resting contact may make before its projection
+        (deferred rests, :func:`sim.collisions.advance_contacts`).
     rest : (K, 3) int64 array
         Resting pairs; the first out[10] rows are valid (read and written).
     paper : bool
@@ -167,7 +170,7 @@ def run_steps(n_steps, xz, v, vt, xz_vt, wall, work_xz, work_m, work_rhs, work_v
             continue
         ev, rep, depth, n_rest = advance_contacts(xz, v, vt, wall, lx, lz, st, dt, max_events,
                                                   check, rest_speed, wet, rest, int(out[10]),
-                                                  out[7:10])
+                                                  out[7:10], rest_overlap)
         out[10] = n_rest
         out[0] += 1
         out[2] += ev
@@ -181,7 +184,7 @@ def run_steps(n_steps, xz, v, vt, xz_vt, wall, work_xz, work_m, work_rhs, work_v
 def run_sampled(n_samples, every, xz, v, vt, xz_vt, wall, work_xz, work_m, work_rhs,
                 work_vt, hydro, table, hx, hz, lx, ly, lz, sxx, szz, r_lub, gap_min,
                 st, dt, max_events, check, step0, hydro_every, hydro_move, rest_speed, wet,
-                rest, paper, overlap_counts, xz_out, v_out, events_out, out):
+                rest, paper, overlap_counts, xz_out, v_out, events_out, out, rest_overlap=0.0):
     """:func:`run_steps` in ``n_samples`` chunks of ``every`` steps, sampling after each.
 
     Parameters
@@ -202,7 +205,7 @@ def run_sampled(n_samples, every, xz, v, vt, xz_vt, wall, work_xz, work_m, work_
         run_steps(every, xz, v, vt, xz_vt, wall, work_xz, work_m, work_rhs, work_vt,
                   hydro, table, hx, hz, lx, ly, lz, sxx, szz, r_lub, gap_min,
                   st, dt, max_events, check, step0 + int(out[0]), hydro_every,
-                  hydro_move, rest_speed, wet, rest, paper, overlap_counts, out)
+                  hydro_move, rest_speed, wet, rest, paper, overlap_counts, out, rest_overlap)
         if out[5] != 0.0:
             break
         for i in range(nm):

@@ -166,7 +166,7 @@ def test_simulation_counts_resting_and_continues_bitwise_from_its_state():
     for k, x in s.get_state().items():
         assert np.array_equal(np.asarray(x), np.asarray(a.get_state()[k])), k
         assert np.array_equal(np.asarray(x), np.asarray(b.get_state()[k])), k
-    assert s.min_gap() > -1e-9
+    assert s.min_gap() > -p.rest_overlap - 1e-9  # deferred rests stay within their bound
     # a state saved before resting existed still loads (no resting pairs)
     old = {k: v for k, v in st.items()
            if k not in ("rest", "n_event_cap_hits", "rest_energy_removed", "n_rest_events")}
