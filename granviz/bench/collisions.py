@@ -25,10 +25,10 @@ import numpy as np
 WINDOW = 300.0
 
 
-def rows(quick=False, rest_speed=None, seeds=1):
+def rows(quick=False, rest_speed=None, seeds=1, rest_overlap=None):
     """(name, SimParams, t_end) of the benchmark rows.
 
-    ``rest_speed``: SimParams' own if None. ``seeds``: the three dense-cluster
+    ``rest_speed``, ``rest_overlap``: SimParams' own if None. ``seeds``: the three dense-cluster
     rows are run for seeds 0 ... seeds - 1 (their slowest window is one
     sample of a chaotic trajectory: where and when a plug forms changes from
     seed to seed), named "... seed k" when there is more than one; runs
@@ -52,6 +52,8 @@ def rows(quick=False, rest_speed=None, seeds=1):
         out.append((f"run ({label})", SimParams.preset(label, seed=0), 3000.0))
     if rest_speed is not None:
         out = [(n, p.replace(rest_speed=rest_speed), t) for n, p, t in out]
+    if rest_overlap is not None:
+        out = [(n, p.replace(rest_overlap=rest_overlap), t) for n, p, t in out]
     return [(n, p, max(WINDOW, math.ceil(scale * t / WINDOW) * WINDOW)) for n, p, t in out]
 
 
@@ -156,10 +158,10 @@ def out_path(out):
     return out
 
 
-def run(out=None, quick=False, log=print, rest_speed=None, seeds=1):
+def run(out=None, quick=False, log=print, rest_speed=None, seeds=1, rest_overlap=None):
     """Time every row (:func:`rows`), print the table, write JSON to ``out`` (if given)."""
     res = {"window": WINDOW, "seeds": int(seeds), "rows": []}
-    for name, p, t_end in rows(quick, rest_speed, seeds):
+    for name, p, t_end in rows(quick, rest_speed, seeds, rest_overlap):
         log(f"{name}: to t = {t_end:g} ...")
         r = time_row(p, t_end)
         r.update({"name": name, "params": p.to_dict()})
@@ -167,9 +169,10 @@ def run(out=None, quick=False, log=print, rest_speed=None, seeds=1):
     log("event search: cell list against all pairs ...")
     res["event_search"] = event_search_scaling(ns=(480, 960) if quick else (480, 960, 1920, 3840))
     rs = res["rows"][0]["params"]["rest_speed"]
+    ro = res["rows"][0]["params"]["rest_overlap"]
     print(f"granviz bench collisions: wall seconds per {WINDOW:g} a/U0, one core, rest_speed "
-          f"{rs:g}; 'first' is the first window, 'max' the slowest; ratio max/first (and the "
-          "same in CPU seconds)")
+          f"{rs:g}, rest_overlap {ro:g}; 'first' is the first window, 'max' the slowest; ratio "
+          "max/first (and the same in CPU seconds)")
     print(f"{'row':28s} {'first s':>8s} {'max s':>8s} {'ratio':>6s} {'(cpu)':>6s} "
           f"{'coll/t':>8s} {'max':>8s} {'rest/t':>7s} {'caps':>5s} {'min gap':>9s}")
     for r in res["rows"]:

@@ -12,7 +12,10 @@ in all, milliseconds a step in contacts (wall clock of the contact part,
 ``Simulation.timings['collisions']``), and the rest events, collisions and
 overlap repairs a step. The work is the same in
 every repeat, so the median over repeats compares codes run one after the
-other; numba compilation happens in two untimed steps first.
+other; numba compilation happens in two untimed steps first. Each state is
+timed with every rule of deferred rests asked for (``rest_overlap``; by
+default 0 and SimParams' default), in turn, so that the two compare
+within one run.
 
 ``make_states`` writes such a file from any run (``--make-states``).
 """
@@ -98,44 +101,67 @@ def load_states(path):
     return p, states
 
 
-def time_states(path=DEFAULT_STATES, steps=60, repeats=3, log=print):
+def time_states(path=DEFAULT_STATES, steps=60, repeats=3, log=print, rest_overlaps=None):
     """Time ``steps`` steps from every saved state, ``repeats`` times (module docstring).
+
+    ``rest_overlaps``: the values of ``SimParams.rest_overlap`` timed (the
+    saved parameters with each; default 0, every rest projected at once,
+    and SimParams' default), in turn within each repeat so that their
+    ratio is taken within one run.
 
     Returns
     -------
     list of dict
-        One per state: ``t``, ``n_resting`` at the start, the median
-        ``cpu_ms`` (CPU of the process) and ``contacts_ms`` (wall clock of
-        the contact part) a step with every repeat's, and ``rests``,
-        ``collisions`` and ``repairs`` a step.
+        One per state and rest_overlap: ``t``, ``rest_overlap``,
+        ``n_resting`` at the start, the median ``cpu_ms`` (CPU of the
+        process) and ``contacts_ms`` (wall clock of the contact part) a step
+        with every repeat's, ``rests``, ``collisions`` and ``repairs`` a
+        step, and ``max_overlap`` (a) over the steps.
     """
-    from sim import Simulation
+    from sim import SimParams, Simulation
 
     if steps < 1 or repeats < 1:
         raise ValueError(f"steps and repeats must be >= 1, got {steps} and {repeats}")
-    p, states = load_states(path)
+    if rest_overlaps is None:
+        rest_overlaps = (0.0, SimParams().rest_overlap)
+    p0, states = load_states(path)
+    params = [p0.replace(rest_overlap=float(ro)) for ro in rest_overlaps]  # checks each
     out = []
+    compiled = set()
     for t, st in states:
-        cpu, contacts = [], []
+        cpu = [[] for _ in params]
+        contacts = [[] for _ in params]
+        last = [None] * len(params)
         for _ in range(repeats):
-            s = Simulation.from_state(p, st)
-            s.profile = True
-            if not out and not cpu:
-                Simulation.from_state(p, st).step(2)  # compiles, untimed
-            r0, c0, p0 = s.n_rest_events, s.n_collisions, s.n_repairs
-            n_resting = s.n_resting
-            c = time.process_time()
-            s.step(steps)
-            cpu.append(1e3 * (time.process_time() - c) / steps)
-            contacts.append(1e3 * s.timings["collisions"] / steps)
-        row = {"t": t, "n_resting": n_resting, "steps": steps,
-               "cpu_ms": float(np.median(cpu)), "contacts_ms": float(np.median(contacts)),
-               "cpu_ms_all": cpu, "contacts_ms_all": contacts,
-               "rests": (s.n_rest_events - r0) / steps,
-               "collisions": (s.n_collisions - c0) / steps,
-               "repairs": (s.n_repairs - p0) / steps}
-        log(f"  t = {t:7g}: {n_resting:4d} resting pairs, {row['cpu_ms']:6.2f} ms a step, "
-            f"contacts {row['contacts_ms']:6.2f} ms, {row['rests']:5.2f} rest events, "
-            f"{row['collisions']:5.2f} collisions, {row['repairs']:.2f} repairs a step")
-        out.append(row)
+            for k, p in enumerate(params):
+                if p.rest_overlap not in compiled:
+                    Simulation.from_state(p, st).step(2)  # compiles, untimed
+                    compiled.add(p.rest_overlap)
+                s = Simulation.from_state(p, st)
+                s.profile = True
+                s.max_overlap = 0.0
+                counts = (s.n_rest_events, s.n_collisions, s.n_repairs, s.n_resting)
+                c = time.process_time()
+                s.step(steps)
+                cpu[k].append(1e3 * (time.process_time() - c) / steps)
+                contacts[k].append(1e3 * s.timings["collisions"] / steps)
+                last[k] = (s, counts)
+        for k, p in enumerate(params):
+            s, (r0, c0, q0, n_resting) = last[k]
+            row = {"t": t, "rest_overlap": p.rest_overlap, "n_resting": n_resting,
+                   "steps": steps, "cpu_ms": float(np.median(cpu[k])),
+                   "contacts_ms": float(np.median(contacts[k])),
+                   "cpu_ms_all": cpu[k], "contacts_ms_all": contacts[k],
+                   "rests": (s.n_rest_events - r0) / steps,
+                   "collisions": (s.n_collisions - c0) / steps,
+                   "repairs": (s.n_repairs - q0) / steps, "max_overlap": s.max_overlap}
+            ratio = ""
+            if k > 0:
+                ratio = f", contacts {row['contacts_ms'] / out[-k]['contacts_ms']:.2f}x the first"
+            log(f"  t = {t:7g}, rest_overlap {p.rest_overlap:g}: {n_resting:4d} resting pairs, "
+                f"{row['cpu_ms']:6.2f} ms a step, contacts {row['contacts_ms']:6.2f} ms, "
+                f"{row['rests']:5.2f} rest events, {row['collisions']:5.2f} collisions, "
+                f"{row['repairs']:.2f} repairs a step, deepest overlap {s.max_overlap:.1e} a"
+                + ratio)
+            out.append(row)
     return out

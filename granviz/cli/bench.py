@@ -45,6 +45,9 @@ def add_arguments(p):
     p.add_argument("--quick", action="store_true", help="fewer repeats and shorter runs")
     p.add_argument("--rest-speed", type=float, default=None,
                    help="bench collisions: resting threshold of the rows (default SimParams')")
+    p.add_argument("--rest-overlap", type=float, default=None,
+                   help="bench collisions: overlap of a deferred rest in a (default SimParams'); "
+                        "bench plug: time only this one (default 0 and SimParams')")
     p.add_argument("--seeds", type=int, default=1,
                    help="bench collisions: seeds of the dense-cluster rows (default 1)")
     p.add_argument("--states", default=None,
@@ -127,7 +130,8 @@ def _plug(args):
         plug.load_states(path)  # a bad file: one line, before anything is timed
         print(f"granviz bench plug: {steps} steps from each state of {path}, median of "
               f"{repeats}, one core")
-        rows = plug.time_states(path, steps, repeats, log=print)
+        rows = plug.time_states(path, steps, repeats, log=print, rest_overlaps=(
+            None if args.rest_overlap is None else (args.rest_overlap,)))
     except ValueError as exc:  # e.g. states of another state version
         raise CommandError(str(exc)) from None
     if args.json:
@@ -148,14 +152,14 @@ def main(args):
         return _plug(args)
     if what == "collisions":  # granviz.bench.collisions: prints the table, writes JSON
         from granviz.bench.collisions import out_path, rows, run
-        try:  # bad --seeds, --rest-speed or --out: one line, before anything runs
-            rows(args.quick, args.rest_speed, args.seeds)
+        try:  # bad --seeds, --rest-speed, --rest-overlap or --out: one line, at once
+            rows(args.quick, args.rest_speed, args.seeds, args.rest_overlap)
             out = out_path(args.out or "assets/bench/collisions.json")
         except ValueError as exc:
             raise CommandError(str(exc)) from None
         run(out, quick=args.quick,
             log=lambda *a: print(*a, file=sys.stderr, flush=True), rest_speed=args.rest_speed,
-            seeds=args.seeds)
+            seeds=args.seeds, rest_overlap=args.rest_overlap)
         return 0
     if not args.out:
         raise CommandError("'granviz bench charts' needs --out DIR")

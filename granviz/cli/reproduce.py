@@ -37,6 +37,9 @@ def add_arguments(p):
                    help="time step in a/U0; must divide 0.3 (default: SimParams' default)")
     p.add_argument("--rest-speed", type=float, default=None, metavar="U",
                    help="resting threshold in U0 (0 is off; default SimParams.rest_speed)")
+    p.add_argument("--rest-overlap", type=float, default=None, metavar="H",
+                   help="overlap in a a resting contact may make before it is projected "
+                        "(0: at once; default SimParams.rest_overlap)")
     p.add_argument("--runs", default="a,b,c,d,e", metavar="a,b,...",
                    help="paper runs to do (default a,b,c,d,e)")
     p.add_argument("--n-last", type=int, default=None, metavar="N",
@@ -76,6 +79,8 @@ def display_command(args):
         words += ["--dt", format(args.dt, "g")]
     if args.rest_speed is not None:
         words += ["--rest-speed", format(args.rest_speed, "g")]
+    if getattr(args, "rest_overlap", None) is not None:
+        words += ["--rest-overlap", format(args.rest_overlap, "g")]
     if args.runs.replace(" ", "") != "a,b,c,d,e":
         words += ["--runs", args.runs]
     if args.n_last is not None:
@@ -107,7 +112,8 @@ def main(args):
         out = reproduce(args.out, runs=args.runs, seeds=args.seeds, t_end=args.t_end,
                         workers=args.workers, hydro=args.hydro, dt=args.dt,
                         n_last=args.n_last, progress=not args.no_progress,
-                        commands=[display_command(args)], rest_speed=args.rest_speed)
+                        commands=[display_command(args)], rest_speed=args.rest_speed,
+                        rest_overlap=args.rest_overlap)
     except (ValueError, RunFileError) as exc:
         raise CommandError(str(exc)) from None
     print(table2_markdown(out["table"]))

@@ -9,7 +9,7 @@ from granviz.cli.args import CommandError, number
 HELP = "run one simulation and write an HDF5 (H5MD) run file"
 
 _SIM_OPTIONS = ("preset", "st", "n", "box", "hydro", "wall", "seed", "dt", "restitution",
-                "rest_speed", "contact")
+                "rest_speed", "rest_overlap", "contact")
 
 
 def add_arguments(p):
@@ -32,8 +32,12 @@ def add_arguments(p):
                         "e = exp(-35 / (St' u_n))")
     p.add_argument("--rest-speed", type=float, metavar="U",
                    help="resting threshold in U0 (0 is off; default SimParams.rest_speed)")
+    p.add_argument("--rest-overlap", type=float, metavar="H",
+                   help="overlap in a a resting contact may make before it is projected "
+                        "(0: at once; default SimParams.rest_overlap)")
     p.add_argument("--contact", choices=("exact", "paper"),
-                   help="contact stepping: exact (event-driven, no overlap; default) or paper "
+                   help="contact stepping: exact (event-driven, overlap only within "
+                        "--rest-overlap; default) or paper "
                         "(the author's code: overlap allowed, velocity-only impulses)")
     p.add_argument("--t-end", type=float, metavar="T",
                    help="end time in a/U0 (with --resume: default the file's)")
@@ -56,7 +60,8 @@ def _params(args):
     from sim import SimParams
     over = {"st": args.st, "n": args.n, "hydro": args.hydro, "wall": args.wall,
             "seed": args.seed, "dt": args.dt, "restitution": args.restitution,
-            "rest_speed": args.rest_speed, "contact": args.contact,
+            "rest_speed": args.rest_speed, "rest_overlap": args.rest_overlap,
+            "contact": args.contact,
             "box": None if args.box is None else tuple(args.box)}
     over = {k: v for k, v in over.items() if v is not None}
     try:

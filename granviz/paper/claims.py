@@ -1086,7 +1086,7 @@ def plan_claim_runs(out_dir, seeds=3, hydro="sd", dt=None, first_seed=0, claims=
     wanted = {lab for c in _claims_list(claims) for lab in CLAIM_RUNS[c]}
     from sim import SimParams
 
-    from granviz.paper.table1 import plan_runs
+    from granviz.paper.table1 import plan_runs, rest_tag
     from granviz.runs.campaign import RunSpec
 
     out_dir = os.fspath(out_dir)
@@ -1108,9 +1108,7 @@ def plan_claim_runs(out_dir, seeds=3, hydro="sd", dt=None, first_seed=0, claims=
     for label, kw in extra.items():
         for seed in range(int(first_seed), int(first_seed) + int(seeds)):
             p = SimParams(seed=seed, **({**over, **kw}))
-            rest = (f"_rest{p.rest_speed:g}" if p.rest_speed > 0 and 0.0 < p.st < math.inf
-                    else "")
-            name = f"{label.split('_dt')[0]}_{p.hydro}_dt{p.dt:g}{rest}_seed{seed}.h5"
+            name = f"{label.split('_dt')[0]}_{p.hydro}_dt{p.dt:g}{rest_tag(p)}_seed{seed}.h5"
             specs.setdefault(label, []).append(RunSpec(label, seed, p,
                                                        os.path.join(out_dir, name)))
     return {k: v for k, v in specs.items() if k in wanted}

@@ -184,7 +184,8 @@ def display_command(command, out_dir):
 
 
 def reproduce(out_dir, runs=RUN_LABELS, seeds=3, t_end=None, workers=2, hydro="sd", dt=None,
-              n_last=None, progress=True, window="triangular", commands=None, rest_speed=None):
+              n_last=None, progress=True, window="triangular", commands=None, rest_speed=None,
+              rest_overlap=None):
     """Run the paper's runs (skipping finished ones), analyse them, write the report.
 
     Parameters
@@ -205,6 +206,8 @@ def reproduce(out_dir, runs=RUN_LABELS, seeds=3, t_end=None, workers=2, hydro="s
         Time step, a/U0.
     rest_speed : float, optional
         Resting threshold, U0 (default: SimParams' own).
+    rest_overlap : float, optional
+        Overlap of a deferred rest, a (default: SimParams' own).
     n_last : int, optional
         Spectral record (default 16384 when the runs are long enough).
     progress : bool
@@ -235,7 +238,7 @@ def reproduce(out_dir, runs=RUN_LABELS, seeds=3, t_end=None, workers=2, hydro="s
     out_dir = os.fspath(out_dir)
     os.makedirs(out_dir, exist_ok=True)
     specs = plan_runs(out_dir, runs=runs, seeds=seeds, hydro=hydro, dt=dt,
-                      rest_speed=rest_speed)
+                      rest_speed=rest_speed, rest_overlap=rest_overlap)
     results = run_all(specs, t_end, workers=workers, progress=progress)
     table, figures = build_table2(specs, t_end=t_end, n_last=n_last, window=window)
     # wall time of the runs simulated in this call (skipped ones cost nothing)

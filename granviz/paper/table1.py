@@ -104,8 +104,18 @@ def parse_runs(runs):
     return [r for r in RUN_LABELS if r in runs]  # paper order, no duplicates
 
 
+def rest_tag(params):
+    """The resting part of a run file's name: ``_rest<rest_speed>``, then
+    ``_ov<rest_overlap>`` where rests are deferred, where resting is on (finite
+    St' > 0 and rest_speed > 0); else ""."""
+    if not (params.rest_speed > 0 and 0.0 < params.st < math.inf):
+        return ""
+    ov = f"_ov{params.rest_overlap:g}" if params.rest_overlap > 0 else ""
+    return f"_rest{params.rest_speed:g}{ov}"
+
+
 def plan_runs(out_dir, runs=RUN_LABELS, seeds=3, hydro="sd", dt=None, first_seed=0,
-              rest_speed=None):
+              rest_speed=None, rest_overlap=None):
     """The paper's runs at Table I settings, ``seeds`` seeds each.
 
     Parameters
@@ -124,13 +134,14 @@ def plan_runs(out_dir, runs=RUN_LABELS, seeds=3, hydro="sd", dt=None, first_seed
     rest_speed : float, optional
         Resting threshold, U0 (default: SimParams' own; see
         :class:`sim.SimParams`).
+    rest_overlap : float, optional
+        Overlap of a deferred rest, a (default: SimParams' own).
 
     Returns
     -------
     list of RunSpec
         Files ``<out_dir>/<label>_<hydro>_dt<dt>_seed<seed>.h5``, with
-        ``_rest<rest_speed>`` before ``_seed`` where resting is on (finite
-        St' > 0 and rest_speed > 0).
+        :func:`rest_tag` before ``_seed``.
     """
     from sim import SimParams
 
@@ -142,15 +153,15 @@ def plan_runs(out_dir, runs=RUN_LABELS, seeds=3, hydro="sd", dt=None, first_seed
         over["dt"] = dt
     if rest_speed is not None:
         over["rest_speed"] = rest_speed
+    if rest_overlap is not None:
+        over["rest_overlap"] = rest_overlap
     out_dir = os.fspath(out_dir)
     specs = []
     for label in labels:
         for seed in range(int(first_seed), int(first_seed) + int(seeds)):
             params = SimParams.preset(label, seed=seed, **over)
-            # dt and the resting threshold are in the name so that a changed
+            # dt and the resting rule are in the name so that a changed
             # default never meets an old file
-            rest = (f"_rest{params.rest_speed:g}" if params.rest_speed > 0
-                    and 0.0 < params.st < math.inf else "")
-            name = f"{label}_{params.hydro}_dt{params.dt:g}{rest}_seed{seed}.h5"
+            name = f"{label}_{params.hydro}_dt{params.dt:g}{rest_tag(params)}_seed{seed}.h5"
             specs.append(RunSpec(label, seed, params, os.path.join(out_dir, name)))
     return specs

@@ -142,7 +142,7 @@ def _from_attr(v):
 
 
 #: SimParams fields newer than some run files: missing ones take their defaults
-_LATER_FIELDS = ("restitution", "rest_speed", "contact")
+_LATER_FIELDS = ("restitution", "rest_speed", "contact", "rest_overlap")
 #: /granviz attributes from Simulation: steps that hit the event cap, kinetic
 #: energy removed by resting contacts (per sphere mass, U0^2), contacts that rested
 CONTACT_DIAGNOSTICS = ("n_event_cap_hits", "rest_energy_removed", "n_rest_events")

@@ -45,17 +45,23 @@ def test_rows_report_rests_and_collisions_a_step(tmp_path):
     path = str(tmp_path / "s.npz")
     make_states(path, p, times=(60.0,), log=lambda *a: None)
     rows = time_states(path, steps=4, repeats=2, log=lambda *a: None)
-    assert len(rows) == 1 and len(rows[0]["cpu_ms_all"]) == 2
+    # by default each state with every rest projected at once and with SimParams' deferral
+    assert [r["rest_overlap"] for r in rows] == [0.0, SimParams().rest_overlap]
+    assert all(len(r["cpu_ms_all"]) == 2 for r in rows)
     r = rows[0]
     assert r["cpu_ms"] > 0.0 and r["contacts_ms"] > 0.0 and r["collisions"] >= r["rests"] >= 0.0
+    assert r["max_overlap"] <= 1e-9 and rows[1]["max_overlap"] <= rows[1]["rest_overlap"]
     # the same work in every repeat: the counts come from the last, equal to any
-    again = time_states(path, steps=4, repeats=1, log=lambda *a: None)[0]
-    assert (again["rests"], again["collisions"]) == (r["rests"], r["collisions"])
+    again = time_states(path, steps=4, repeats=1, log=lambda *a: None, rest_overlaps=(0.0,))
+    assert len(again) == 1
+    assert (again[0]["rests"], again[0]["collisions"]) == (r["rests"], r["collisions"])
 
 
 @pytest.mark.parametrize("argv, msg", [
     (["--steps", "0"], "--steps and --repeats must be >= 1"),
     (["--states", "nowhere.npz"], "no saved plug states at nowhere.npz"),
+    (["--states", str(REPO / DEFAULT_STATES), "--rest-overlap", "-1"],
+     "SimParams.rest_overlap must lie in [0, 0.01)"),
 ])
 def test_bad_input_is_one_line_before_anything_runs(tmp_path, capsys, monkeypatch, argv, msg):
     monkeypatch.chdir(tmp_path)
@@ -79,6 +85,7 @@ def test_cli_prints_a_row_per_state_as_json(tmp_path, capsys):
     make_states(path, SimParams(st=10.0, n=12, hydro="none", seed=2), times=(3.0, 6.0),
                 log=lambda *a: None)
     assert main(["bench", "plug", "--states", path, "--steps", "3", "--repeats", "1",
-                 "--json"]) == 0
+                 "--rest-overlap", "1e-4", "--json"]) == 0
     rows = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert [round(r["t"]) for r in rows] == [3, 6] and all(r["steps"] == 3 for r in rows)
+    assert all(r["rest_overlap"] == 1e-4 for r in rows)

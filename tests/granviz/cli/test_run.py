@@ -26,6 +26,8 @@ def _granviz(capsys, *argv):
     (["--dt", "0.07"], "does not divide"),
     (["--n", "0"], "SimParams.n"),
     (["--st", "-1"], "SimParams.st"),
+    (["--rest-overlap=-1e-4"], "SimParams.rest_overlap must lie in [0, 0.01)"),
+    (["--rest-overlap", "0.05"], "SimParams.rest_overlap must lie in [0, 0.01)"),
 ])
 def test_bad_run_options_are_one_line_errors(tmp_path, capsys, argv, match):
     code, _, err = _granviz(capsys, "run", "--hydro", "none", "--t-end", "1",
@@ -78,3 +80,14 @@ def test_contact_must_be_exact_or_paper(tmp_path, capsys):
     assert exc.value.code == 2
     assert "--contact: invalid choice: 'soft'" in capsys.readouterr().err
     assert not (tmp_path / "y.h5").exists()
+
+
+def test_rest_overlap_reaches_the_run_file(tmp_path, capsys):
+    from granviz.runs.runfile import RunFile
+
+    out = tmp_path / "r.h5"
+    code, _, err = _granviz(capsys, "run", "--hydro", "none", "--n", "12", "--t-end", "3",
+                            "--rest-overlap", "2e-4", "--out", out, "--no-progress")
+    assert code == 0, err
+    with RunFile(out) as rf:
+        assert rf.params.rest_overlap == 2e-4

@@ -363,7 +363,9 @@ def test_plan_claim_runs_shares_the_reproduce_files_and_selects_by_claim(tmp_pat
                              "wall_st10"]
     assert [(s.params.st, s.params.n, s.params.restitution) for s in specs["c_wet"]] == [
         (100.0, 30, "wet")] * 3  # Table I (c), wet
-    assert os.path.basename(specs["n60_st10"][0].path) == "n60_st10_sd_dt0.1_rest0.01_seed0.h5"
+    ov = specs["n60_st10"][0].params.rest_overlap  # deferred rests: in the name
+    assert os.path.basename(specs["n60_st10"][0].path) == (
+        f"n60_st10_sd_dt0.1_rest0.01_ov{ov:g}_seed0.h5")
     scan = specs["a_paper_dt0.5"]
     assert [s.params for s in scan] == [SimParams.preset("a", seed=k, dt=0.5, contact="paper")
                                         for k in range(3)]

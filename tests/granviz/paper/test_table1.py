@@ -49,9 +49,16 @@ def test_plan_runs_names_the_resting_threshold_where_it_acts(tmp_path):
     # resting acts only at finite St' > 0: (a) is St' = 0 and (e) St' = inf
     names = [os.path.basename(s.path) for s in specs]
     dt = specs[0].params.dt
-    assert names == [f"a_sd_dt{dt:g}_seed0.h5", f"b_sd_dt{dt:g}_rest0.01_seed0.h5",
+    ov = specs[1].params.rest_overlap  # SimParams' default, > 0: deferred rests
+    assert ov > 0
+    assert names == [f"a_sd_dt{dt:g}_seed0.h5", f"b_sd_dt{dt:g}_rest0.01_ov{ov:g}_seed0.h5",
                      f"e_sd_dt{dt:g}_seed0.h5"]
     off = plan_runs(tmp_path, runs="b", seeds=1, rest_speed=0.0)[0]
     assert os.path.basename(off.path) == f"b_sd_dt{dt:g}_seed0.h5"
+    at_once = plan_runs(tmp_path, runs="b", seeds=1, rest_overlap=0.0)[0]
+    assert at_once.params.rest_overlap == 0.0
+    assert os.path.basename(at_once.path) == f"b_sd_dt{dt:g}_rest0.01_seed0.h5"
+    with pytest.raises(ValueError, match="rest_overlap"):
+        plan_runs(tmp_path, runs="b", seeds=1, rest_overlap=-1.0)
     with pytest.raises(ValueError, match="rest_speed"):
         plan_runs(tmp_path, runs="b", seeds=1, rest_speed=-1.0)

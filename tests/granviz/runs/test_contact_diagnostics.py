@@ -26,11 +26,12 @@ def test_run_file_keeps_the_contact_counts_and_old_files_still_load(tmp_path):
     with h5py.File(out, "r+") as f:
         for k in CONTACT_DIAGNOSTICS:
             del f["granviz"].attrs[k]
-        for k in ("restitution", "rest_speed"):
+        for k in ("restitution", "rest_speed", "rest_overlap"):
             del f["parameters"].attrs[k]
     with RunFile(out) as rf:
         assert rf.contact_diagnostics == {k: 0 for k in CONTACT_DIAGNOSTICS}
-        assert rf.params == p.replace(rest_speed=0.0)
+        # such a file ran without resting and, so, without deferred rests
+        assert rf.params == p.replace(rest_speed=0.0, rest_overlap=0.0)
 
 
 def test_paper_run_records_contact_and_overlaps_and_resumes_bitwise(tmp_path):
