@@ -111,8 +111,13 @@ def kymo_ticks(res, w):
 
 
 def _frame_bottom(res):
-    # the time labels are the texts below the z axis' lowest label ("0")
-    zs = [t["box"][3] for t in res["texts"] if t["group"] == "gv-kymo" and t["text"] == "0"]
+    # the time labels are the texts below the z axis' lowest label: the "0" in
+    # the column of the z axis' "10" (the colour bar may have a "0" of its own,
+    # a little higher, when its ticks are whole numbers)
+    kymo = [t for t in res["texts"] if t["group"] == "gv-kymo"]
+    right = next((t["box"][2] for t in kymo if t["text"] == "10"), None)
+    zs = [t["box"][3] for t in kymo if t["text"] == "0"
+          and (right is None or abs(t["box"][2] - right) < 1.0)]
     return min(zs)
 
 

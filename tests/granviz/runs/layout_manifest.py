@@ -15,12 +15,18 @@ import json
 import os
 import sys
 
+#: no flush by wall clock (after 60 s by default): a run that compiles numba kernels
+#: first can take longer, and an extra flush changes /granviz/commit's sequence
+_NO_WALL_FLUSH = ["--flush-seconds", "1e9"]
 #: The default runs the reference holds: ``granviz run`` arguments.
 RUNS = {
-    "run_preset_b": ["--preset", "b", "--t-end", "30"],
-    "run_preset_a_wall": ["--preset", "a", "--wall", "--t-end", "9"],
+    # every rest projected at once, as when the reference was made: deferred
+    # rests (the default since) change the trajectory, not the layout
+    "run_preset_b": ["--preset", "b", "--t-end", "30", "--rest-overlap", "0", *_NO_WALL_FLUSH],
+    "run_preset_a_wall": ["--preset", "a", "--wall", "--t-end", "9", *_NO_WALL_FLUSH],
     # the reproduce runs' frame interval (granviz.runs.campaign.POSITION_EVERY)
-    "run_preset_c_frames_15": ["--preset", "c", "--t-end", "45", "--position-every", "15"],
+    "run_preset_c_frames_15": ["--preset", "c", "--t-end", "45", "--position-every", "15",
+                               *_NO_WALL_FLUSH],
 }
 
 REFERENCE = os.path.join(os.path.dirname(__file__), "data", "default_layout.json")
