@@ -71,7 +71,9 @@ def assert_all_local(requests, port):
 def test_panels_st_slider_pause_and_bad_upload(server, page):
     port = server
     page.goto(f"http://127.0.0.1:{port}/?hydro=rpy&n=30&speed=100")
-    wait_running(page, t_min=5.0)
+    # the first browser test of a fresh clone: its server compiles every numba
+    # kernel first (measured: past 90 s in a fresh-check on 2 shared cores)
+    wait_running(page, t_min=5.0, timeout=300.0)
     # the three panels render: two Bokeh canvases and a particle image
     wait_js(page, IMG_READY_JS)
     kymo0, spec0 = canvas_png(page, ".gv-kymo"), canvas_png(page, ".gv-spectrum")
